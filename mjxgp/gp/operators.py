@@ -1,0 +1,176 @@
+"""Selection and variation on postfix arrays, and one generation's variation step.
+
+All operators are pure, jittable and vmappable; randomness comes only from integer draws
+(threefry bits compared against integer thresholds) so the same key gives bit-identical results
+on CPU and GPU. Every operator enforces max_depth and L: it tries ``cfg.operator_attempts``
+random points at once and takes the first feasible one; if none is feasible the offspring is the
+(first) parent unchanged.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from .tokens import ERC, N_PROGRAMS, PAD, GPConfig, Programs
+from .tree import TreeInfo, bernoulli, exact_uniform, random_tree, tree_info
+
+
+def clean_fitness(fitness: jax.Array) -> jax.Array:
+    """Non-finite fitness (nan, +-inf) -> -inf, i.e. worst."""
+    return jnp.where(jnp.isfinite(fitness), fitness, -jnp.inf)
+
+
+def tournament_select(key: jax.Array, fitness: jax.Array, n: int, size: int) -> jax.Array:
+    """n tournament winners (indices int32[n]) among fitness [P]; higher is better,
+    non-finite is worst; ties go to the first drawn contestant. Contestants are drawn with
+    replacement."""
+    fit = clean_fitness(fitness)
+    contestants = jax.random.randint(key, (n, size), 0, fitness.shape[0])
+    best = jnp.argmax(fit[contestants], axis=-1)
+    return jnp.take_along_axis(contestants, best[:, None], axis=-1)[:, 0]
+
+
+def _pick_nodes(key: jax.Array, info: TreeInfo, k: int, p_internal: float | None) -> jax.Array:
+    """k random node indices of one program. p_internal=None: uniform over nodes; else a
+    function node with probability p_internal (when the tree has one), else a leaf."""
+    k_type, k_idx = jax.random.split(key)
+    n = jnp.maximum(info.length, 1)
+    r = jax.random.randint(k_idx, (k,), 0, 2**24)
+    if p_internal is None:
+        return r % n
+    internal = info.in_prog & (info.arity > 0)
+    leaf = info.in_prog & (info.arity == 0)
+    n_int, n_leaf = jnp.sum(internal), jnp.sum(leaf)
+    want_int = bernoulli(k_type, p_internal, (k,)) & (n_int > 0) | (n_leaf == 0)
+    cls = jnp.where(want_int[:, None], internal[None, :], leaf[None, :])  # [k, L]
+    count = jnp.where(want_int, n_int, n_leaf)
+    rank = r % jnp.maximum(count, 1)
+    # index of the rank-th True in cls
+    return jnp.argmax(jnp.cumsum(cls, axis=-1) > rank[:, None], axis=-1)
+
+
+def _splice(p1: Programs, s1, e1, n1, p2: Programs, s2, e2) -> tuple[Programs, jax.Array]:
+    """Replace tokens [s1, e1] of p1 by tokens [s2, e2] of p2 (one program each, [L]).
+    Returns the result (truncated to L) and its true length."""
+    L = p1.ops.shape[-1]
+    len1 = e1 - s1 + 1
+    len2 = e2 - s2 + 1
+    new_n = n1 - len1 + len2
+    t = jnp.arange(L)
+    idx = jnp.where(t < s1, t, jnp.where(t < s1 + len2, L + s2 + (t - s1), t - len2 + len1))
+    idx = jnp.clip(idx, 0, 2 * L - 1)
+    ops = jnp.concatenate([p1.ops, p2.ops])[idx]
+    consts = jnp.concatenate([p1.consts, p2.consts])[idx]
+    keep = t < new_n
+    return Programs(jnp.where(keep, ops, PAD), jnp.where(keep, consts, 0.0)), new_n
+
+
+def _first_feasible(feasible: jax.Array) -> tuple[jax.Array, jax.Array]:
+    return jnp.argmax(feasible), jnp.any(feasible)
+
+
+def crossover(key: jax.Array, p1: Programs, p2: Programs, cfg: GPConfig) -> Programs:
+    """Subtree crossover of two single programs ([L] each): a subtree of p1 (90/10
+    function/leaf bias) is replaced by a subtree of p2. One child. Infeasible (depth or length
+    over the limits) after cfg.operator_attempts point pairs -> p1 unchanged."""
+    k1, k2 = jax.random.split(key)
+    i1, i2 = tree_info(p1.ops), tree_info(p2.ops)
+    a = _pick_nodes(k1, i1, cfg.operator_attempts, cfg.p_internal)
+    b = _pick_nodes(k2, i2, cfg.operator_attempts, cfg.p_internal)
+    s1, s2 = i1.start[a], i2.start[b]
+    new_n = i1.length - (a - s1 + 1) + (b - s2 + 1)
+    # the rest of p1 is already within max_depth; only the inserted branch can exceed it
+    feasible = (new_n <= cfg.length) & (i1.depth[a] - 1 + i2.height[b] <= cfg.max_depth)
+    j, ok = _first_feasible(feasible)
+    child, _ = _splice(p1, s1[j], a[j], i1.length, p2, s2[j], b[j])
+    return jax.tree.map(lambda c, p: jnp.where(ok, c, p), child, p1)
+
+
+def subtree_mutation(key: jax.Array, p: Programs, sensors: jax.Array, cfg: GPConfig) -> Programs:
+    """Replace a uniformly chosen subtree of one program ([L]) by a grow tree of depth <=
+    cfg.mutation_max_depth over the controller's terminal set. Infeasible -> p unchanged."""
+    k_pt, k_tree = jax.random.split(key)
+    info = tree_info(p.ops)
+    new = random_tree(k_tree, jnp.int32(cfg.mutation_max_depth), jnp.bool_(False), sensors, cfg)
+    ni = tree_info(new.ops)
+    a = _pick_nodes(k_pt, info, cfg.operator_attempts, None)
+    s = info.start[a]
+    new_n = info.length - (a - s + 1) + ni.length
+    feasible = (new_n <= cfg.length) & (info.depth[a] - 1 + ni.tree_depth <= cfg.max_depth)
+    j, ok = _first_feasible(feasible)
+    child, _ = _splice(p, s[j], a[j], info.length, new, jnp.int32(0), ni.length - 1)
+    return jax.tree.map(lambda c, q: jnp.where(ok, c, q), child, p)
+
+
+def point_mutation(key: jax.Array, p: Programs, cfg: GPConfig) -> Programs:
+    """Perturb every ERC of a program ([..., L]) by uniform(-w, w), clipped to the ERC range."""
+    w = cfg.point_mutation_width
+    delta = exact_uniform(key, p.consts.shape, -w, w)
+    consts = jnp.clip(p.consts + delta, cfg.erc_min, cfg.erc_max)
+    return Programs(p.ops, jnp.where(p.ops == ERC, consts, p.consts))
+
+
+def _set_slot(pop: Programs, slot: jax.Array, new: Programs, do: jax.Array) -> Programs:
+    """pop [P, 4, L]; replace program ``slot[i]`` of individual i by new[i] where do[i]."""
+    mask = (jnp.arange(N_PROGRAMS)[None, :] == slot[:, None]) & do[:, None]
+    return jax.tree.map(lambda o, n: jnp.where(mask[..., None], n[:, None, :], o), pop, new)
+
+
+def _get_slot(pop: Programs, slot: jax.Array) -> Programs:
+    return jax.tree.map(lambda x: jnp.take_along_axis(x, slot[:, None, None], 1)[:, 0], pop)
+
+
+def next_generation(
+    key: jax.Array,
+    programs: Programs,
+    fitness: jax.Array,
+    cfg: GPConfig,
+    sensors: bool | jax.Array,
+) -> Programs:
+    """One generation's variation step: Programs [P, 4, L], fitness f32[P] -> Programs [P, 4, L].
+
+    Offspring 0..elitism-1 are the best individuals unchanged (stable order). Every other
+    offspring is a tournament winner (size cfg.tournament_size) that, with p_crossover, gets one
+    random program slot crossed with the same slot of a second tournament winner, then, with
+    p_mutation, one random slot subtree-mutated, then, with p_point_mutation, one random slot's
+    ERCs perturbed. Pure and jittable (cfg static); vmap over independent runs with keys [R],
+    programs [R, P, 4, L], fitness [R, P], sensors [R].
+    """
+    P = programs.ops.shape[0]
+    sensors = jnp.asarray(sensors, bool)
+    ks = jax.random.split(key, 11)
+    a = tournament_select(ks[0], fitness, P, cfg.tournament_size)
+    b = tournament_select(ks[1], fitness, P, cfg.tournament_size)
+    child = jax.tree.map(lambda x: x[a], programs)
+
+    do_cx = bernoulli(ks[2], cfg.p_crossover, (P,))
+    slot = jax.random.randint(ks[3], (P,), 0, N_PROGRAMS)
+    p1 = _get_slot(child, slot)
+    p2 = _get_slot(jax.tree.map(lambda x: x[b], programs), slot)
+    crossed = jax.vmap(partial(crossover, cfg=cfg))(jax.random.split(ks[4], P), p1, p2)
+    child = _set_slot(child, slot, crossed, do_cx)
+
+    do_mut = bernoulli(ks[5], cfg.p_mutation, (P,))
+    slot = jax.random.randint(ks[6], (P,), 0, N_PROGRAMS)
+    mut = jax.vmap(partial(subtree_mutation, sensors=sensors, cfg=cfg))(
+        jax.random.split(ks[7], P), _get_slot(child, slot)
+    )
+    child = _set_slot(child, slot, mut, do_mut)
+
+    if cfg.p_point_mutation > 0:
+        do_pm = bernoulli(ks[8], cfg.p_point_mutation, (P,))
+        slot = jax.random.randint(ks[9], (P,), 0, N_PROGRAMS)
+        pm = point_mutation(ks[10], _get_slot(child, slot), cfg)
+        child = _set_slot(child, slot, pm, do_pm)
+
+    e = min(cfg.elitism, P)
+    if e > 0:
+        order = jnp.argsort(-clean_fitness(fitness), stable=True)[:e]
+        child = jax.tree.map(lambda c, x: c.at[:e].set(x[order]), child, programs)
+    return child
+
+
+next_generation_jit = jax.jit(next_generation, static_argnames=("cfg",))
