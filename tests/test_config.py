@@ -1,0 +1,145 @@
+"""TrainConfig: experiment files, key=value overrides, validation and --help."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mjxgp import config as C
+from mjxgp.config import ConfigError, TrainConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_defaults_are_the_papers_values() -> None:
+    cfg = TrainConfig()
+    assert cfg.population == 500 and cfg.generations == 100 and cfg.n_seeds == 10
+    assert cfg.gp.tournament_size == 10 and cfg.gp.max_depth == 25
+    assert cfg.gp.p_crossover == 0.8 and cfg.gp.p_mutation == 0.3
+    assert cfg.scenario.c_nan == 10.0
+    hash(cfg)  # static jit argument
+
+
+@pytest.mark.parametrize(
+    "exp, runs, terrains, duration, c_fall, max_fwd",
+    [
+        ("flat", 4, ("flat",), 30.0, 1.0, None),
+        ("slope_up", 2, ("up",), 40.0, 0.2, None),
+        ("slope_down", 2, ("down",), 40.0, 0.2, None),
+        ("updown", 3, ("up", "down"), 40.0, 0.2, 0.8),
+    ],
+)
+def test_paper_experiments(exp, runs, terrains, duration, c_fall, max_fwd) -> None:
+    cfg = C.load_config([f"exp={exp}"])
+    assert cfg.exp == exp and cfg.runs == runs and cfg.controllers == (1, 2)
+    sc = cfg.scenario
+    assert (sc.terrains, sc.duration_s, sc.c_fall, sc.max_forward_m) == (
+        terrains,
+        duration,
+        c_fall,
+        max_fwd,
+    )
+    assert sc.c_nan == 10.0 and cfg.population == 500 and cfg.generations == 100
+    assert cfg.gp.tournament_size == 10 and cfg.n_seeds == 10
+
+
+def test_smoke_experiment_is_tiny() -> None:
+    cfg = C.load_config(["exp=smoke"])
+    assert 8 <= cfg.population <= 16 and cfg.runs == 2 and cfg.controllers == (1, 2)
+    assert cfg.scenario.duration_s <= 2.0 and cfg.generations <= 5
+
+
+def test_overrides_parse_by_field_type() -> None:
+    cfg = C.load_config(
+        [
+            "exp=flat",
+            "population=1000",
+            "runs=1",
+            "controllers=[2]",
+            "seed=7",
+            "scenario.duration_s=5",
+            "scenario.terrains=[up, 'down']",
+            "scenario.max_forward_m=0.8",
+            "gp.p_mutation=0.25",
+            "overwrite=true",
+            "out=somewhere",
+        ]
+    )
+    assert cfg.population == 1000 and cfg.runs == 1 and cfg.controllers == (2,)
+    assert cfg.seed == 7 and cfg.scenario.duration_s == 5.0
+    assert cfg.scenario.terrains == ("up", "down") and cfg.scenario.max_forward_m == 0.8
+    assert cfg.gp.p_mutation == 0.25 and cfg.overwrite is True and cfg.out == "somewhere"
+    again = C.load_config(["exp=updown", "scenario.max_forward_m=none"])
+    assert again.scenario.max_forward_m is None
+
+
+def test_nested_sim_settings_are_reachable() -> None:
+    keys = C.settings()
+    assert "gp.tournament_size" in keys and "scenario.duration_s" in keys
+    assert any(k.startswith("sim.") for k in keys)
+
+
+@pytest.mark.parametrize(
+    "args, named",
+    [
+        (["exp=flat", "populaton=10"], "population"),  # close match suggested
+        (["exp=flat", "tournament_size=3"], "gp.tournament_size"),
+        (["exp=flat", "runs=two"], "runs"),
+        (["exp=flat", "runs=1.5"], "runs"),
+        (["exp=flat", "population=5"], "population"),  # below the tournament size
+        (["exp=flat", "scenario.duration_s=-1"], "scenario.duration_s"),
+        (["exp=flat", "controllers=[3]"], "controllers"),
+        (["exp=flat", "controllers=[1,1]"], "controllers"),
+        (["exp=flat", "scenario.terrains=[mars]"], "scenario.terrains"),
+        (["exp=nope"], "exp"),
+        (["exp=flat", "overwrite=maybe"], "overwrite"),
+        (["exp=flat", "gp"], "key=value"),
+        ([], "exp"),
+    ],
+)
+def test_bad_settings_name_the_key(args, named) -> None:
+    with pytest.raises(ConfigError, match=named.replace("[", r"\[")):
+        C.load_config(args)
+
+
+def test_unknown_experiment_lists_choices() -> None:
+    with pytest.raises(ConfigError) as e:
+        C.load_config(["exp=flatt"])
+    assert "flat" in str(e.value) and "updown" in str(e.value)
+
+
+def test_json_round_trip() -> None:
+    cfg = C.load_config(["exp=updown", "runs=1", "seed=3"])
+    again = C.from_dict(json.loads(json.dumps(C.to_dict(cfg))))
+    assert again == cfg
+
+
+def test_resume_reads_the_folder_config(tmp_path: Path) -> None:
+    cfg = C.load_config(["exp=smoke", "seed=5"])
+    (tmp_path / "config.json").write_text(json.dumps(C.to_dict(cfg)))
+    got = C.load_config([f"resume={tmp_path}", "generations=9"])
+    assert got.seed == 5 and got.generations == 9 and got.resume == str(tmp_path)
+    with pytest.raises(ConfigError, match="seed"):
+        C.load_config([f"resume={tmp_path}", "seed=1"])
+    with pytest.raises(ConfigError, match="resume"):
+        C.load_config([f"resume={tmp_path / 'missing'}"])
+
+
+def test_help_lists_every_setting() -> None:
+    text = C.format_help()
+    for key, (tp, _, _) in C.settings().items():
+        assert key in text and C.type_name(tp) in text
+    out = subprocess.run(
+        [sys.executable, "-m", "mjxgp.train", "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0
+    assert "population" in out.stdout and "scenario.duration_s" in out.stdout
+    assert "500" in out.stdout
