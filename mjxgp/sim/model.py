@@ -1,0 +1,91 @@
+"""The DARwIn-OP model (models/darwin_op.xml): loading, and the indices the controller needs.
+
+The XML's header states its sources, units, frames and joint sign convention.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "darwin_op.xml"
+
+LEGS: tuple[str, ...] = ("l", "r")
+LEG_JOINTS: tuple[str, ...] = (
+    "hip_yaw",
+    "hip_roll",
+    "hip_pitch",
+    "knee",
+    "ankle_pitch",
+    "ankle_roll",
+)
+MOTOR_PROGRAMS: tuple[str, ...] = ("hip_roll", "hip_yaw", "hip_pitch", "knee")
+"""The four evolved motor programs, in the order of an individual's programs (paper Fig. 1)."""
+
+FOOT_SPHERES: tuple[str, ...] = tuple(
+    f"{leg}_{c}" for leg in LEGS for c in ("toe_out", "toe_in", "heel_out", "heel_in")
+)
+TORSO = "torso"
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotIndex:
+    """Static addresses into the model's arrays (numpy ints; fixed at trace time).
+
+    leg_qpos, leg_ctrl, leg_range: [2 legs, 6 joints] in LEG_JOINTS order.
+    """
+
+    leg_qpos: np.ndarray  # int[2, 6]
+    leg_ctrl: np.ndarray  # int[2, 6]
+    leg_range: np.ndarray  # f[2, 6, 2] (rad)
+    sphere_geoms: np.ndarray  # int[8]
+    sphere_mocap: np.ndarray  # int[8] mocap index of each sphere's ground plane
+    torso_body: int
+    foot_bodies: np.ndarray  # int[2]
+    accel_adr: int
+    gyro_adr: int
+    touch_adr: np.ndarray  # int[2] (left, right)
+
+
+def load_model(path: str | Path = MODEL_PATH) -> mujoco.MjModel:
+    """Load the MJCF with MuJoCo C; a clear error if the file is missing."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"robot model not found: {path}")
+    return mujoco.MjModel.from_xml_path(str(path))
+
+
+@functools.cache
+def default_model() -> mujoco.MjModel:
+    """The packaged model, loaded once (treat as read-only; copy before changing options)."""
+    return load_model()
+
+
+def robot_index(m: mujoco.MjModel) -> RobotIndex:
+    """Look every name up once, failing loudly if the model lacks one."""
+
+    def jnt(name: str) -> int:
+        return m.joint(name).id
+
+    leg = [[f"{s}_{j}" for j in LEG_JOINTS] for s in LEGS]
+    leg_qpos = np.array([[m.jnt_qposadr[jnt(n)] for n in row] for row in leg])
+    leg_ctrl = np.array([[m.actuator(n).id for n in row] for row in leg])
+    leg_range = np.array([[m.jnt_range[jnt(n)] for n in row] for row in leg])
+    spheres = np.array([m.geom(n).id for n in FOOT_SPHERES])
+    mocap = np.array([m.body_mocapid[m.body(f"ground_{n}").id] for n in FOOT_SPHERES])
+    return RobotIndex(
+        leg_qpos=leg_qpos,
+        leg_ctrl=leg_ctrl,
+        leg_range=leg_range,
+        sphere_geoms=spheres,
+        sphere_mocap=mocap,
+        torso_body=m.body(TORSO).id,
+        foot_bodies=np.array([m.body(f"{s}_foot").id for s in LEGS]),
+        accel_adr=int(m.sensor_adr[m.sensor("accel").id]),
+        gyro_adr=int(m.sensor_adr[m.sensor("gyro").id]),
+        touch_adr=np.array([m.sensor_adr[m.sensor(f"{s}_touch").id] for s in LEGS]),
+    )

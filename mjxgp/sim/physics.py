@@ -1,0 +1,105 @@
+"""Shared by the MJX rollout and the MuJoCo C reference: model options, start state, falls.
+
+MJX settings are set here and in the model file; each is documented where it is set and is
+checked against MuJoCo C at accurate settings (tests/test_sim_reference.py, BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjxgp.sim.cpg import CPGConfig, initial_z, leg_targets
+from mjxgp.sim.model import RobotIndex, default_model, robot_index
+from mjxgp.sim.terrain import contact_planes, height, terrain_id
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Simulation settings. None means "as in models/darwin_op.xml" (timestep 4 ms, Newton,
+    1 iteration, 5 line-search iterations, eulerdamp off: MuJoCo Playground's OP3 settings).
+
+    A fall (v_fall) is the torso's origin dropping below `fall_height` m above the ground
+    under it, or the torso's up axis tilting more than `fall_tilt_deg` from vertical. At a
+    fall the individual's displacement is frozen for the rest of that stage.
+    """
+
+    cpg: CPGConfig = CPGConfig()
+    timestep: float | None = None
+    iterations: int | None = None
+    ls_iterations: int | None = None
+    fall_height: float = 0.2  # m; standing crouched the torso origin is at about 0.33 m
+    fall_tilt_deg: float = 50.0
+
+    def __post_init__(self) -> None:
+        dt = self.timestep
+        if dt is not None and not dt > 0:
+            raise ValueError(f"sim.timestep must be positive, got {dt}")
+        ratio = self.cpg.control_dt / (dt if dt is not None else default_model().opt.timestep)
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ValueError(
+                f"sim.cpg.control_dt ({self.cpg.control_dt}) must be a whole number of "
+                f"physics timesteps ({dt})"
+            )
+
+    def n_substeps(self, m: mujoco.MjModel) -> int:
+        """Physics steps per control period."""
+        return round(self.cpg.control_dt / m.opt.timestep)
+
+
+def build_model(sim: SimConfig) -> mujoco.MjModel:
+    """A copy of the robot model with SimConfig's overrides applied."""
+    m = copy_model(default_model())
+    if sim.timestep is not None:
+        m.opt.timestep = sim.timestep
+    if sim.iterations is not None:
+        m.opt.iterations = sim.iterations
+    if sim.ls_iterations is not None:
+        m.opt.ls_iterations = sim.ls_iterations
+    return m
+
+
+def copy_model(m: mujoco.MjModel) -> mujoco.MjModel:
+    return m.__copy__()
+
+
+_contact_planes = jax.jit(contact_planes)
+
+
+def place_ground(d: mujoco.MjData, idx: RobotIndex, terrain: int) -> None:
+    """Put the ground planes tangent to the terrain under the foot spheres (host side)."""
+    pos, quat = _contact_planes(d.geom_xpos[idx.sphere_geoms], terrain)
+    d.mocap_pos[idx.sphere_mocap] = np.asarray(pos)
+    d.mocap_quat[idx.sphere_mocap] = np.asarray(quat)
+
+
+def initial_data(m: mujoco.MjModel, terrain: str, cpg: CPGConfig) -> mujoco.MjData:
+    """The start state on a terrain: the initial posture, torso at x = y = 0, soles resting on
+    the ground (1 mm above it), at rest."""
+    idx = robot_index(m)
+    d = mujoco.MjData(m)
+    q = np.asarray(leg_targets(initial_z(cpg)))
+    d.qpos[idx.leg_qpos.ravel()] = q.ravel()
+    d.ctrl[idx.leg_ctrl.ravel()] = q.ravel()
+    mujoco.mj_kinematics(m, d)
+    radius = m.geom_size[idx.sphere_geoms, 0]
+    lowest = np.min(d.geom_xpos[idx.sphere_geoms, 2] - radius)
+    ground = float(height(jnp.float32(0.0), terrain_id(terrain)))
+    d.qpos[2] += ground - lowest + 0.001
+    mujoco.mj_forward(m, d)
+    place_ground(d, idx, terrain_id(terrain))
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def fallen(torso_pos: jax.Array, torso_up_z: jax.Array, terrain: jax.Array | int, sim: SimConfig):
+    """The fall rule of SimConfig; torso_pos f32[3], torso_up_z the z component of the
+    torso's up axis (xmat[2, 2])."""
+    low = torso_pos[2] - height(torso_pos[0], terrain) < sim.fall_height
+    tilted = torso_up_z < math.cos(math.radians(sim.fall_tilt_deg))
+    return jnp.logical_or(low, tilted)

@@ -1,0 +1,58 @@
+"""Scenarios: what an evaluation asks of an individual (paper sections 3.2 and 4).
+
+A scenario is data: its stages (one terrain each, all of the same duration, started from the
+same posture at the terrain's start), an optional early stop at a maximum forward displacement
+(the up-and-down experiment's 0.8 m), and the penalty coefficients of eq. 8.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from mjxgp.sim.terrain import TERRAINS
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """Defaults are the paper's flat-ground experiment (N = 1, 30 s, c_fall = 1, c_nan = 10).
+
+    terrains: one name per stage, from mjxgp.sim.terrain.TERRAINS.
+    duration_s: simulated seconds of every stage.
+    max_forward_m: a stage ends early once the torso is this far forward (None: no limit).
+    """
+
+    terrains: tuple[str, ...] = ("flat",)
+    duration_s: float = 30.0
+    max_forward_m: float | None = None
+    c_fall: float = 1.0
+    c_nan: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not self.terrains:
+            raise ValueError("scenario.terrains: at least one stage is needed")
+        for t in self.terrains:
+            if t not in TERRAINS:
+                raise ValueError(
+                    f"scenario.terrains: unknown terrain {t!r}; valid: {', '.join(TERRAINS)}"
+                )
+        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ValueError(f"scenario.duration_s must be positive, got {self.duration_s}")
+        if self.max_forward_m is not None and not self.max_forward_m > 0:
+            raise ValueError(f"scenario.max_forward_m must be positive, got {self.max_forward_m}")
+        if self.c_fall < 0 or self.c_nan < 0:
+            raise ValueError("scenario.c_fall and scenario.c_nan must be non-negative")
+
+    @property
+    def n_stages(self) -> int:
+        return len(self.terrains)
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "flat": Scenario(),
+    "slope_up": Scenario(terrains=("up",), duration_s=40.0, c_fall=0.2),
+    "slope_down": Scenario(terrains=("down",), duration_s=40.0, c_fall=0.2),
+    "updown": Scenario(terrains=("up", "down"), duration_s=40.0, max_forward_m=0.8, c_fall=0.2),
+    # generalisation test of section 4.3: 80 s over a whole sine, down then up
+    "full_sine": Scenario(terrains=("sine",), duration_s=80.0, c_fall=0.2),
+}

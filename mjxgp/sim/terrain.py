@@ -1,0 +1,83 @@
+"""Terrains: ground height h(x) along the forward axis, and the contact planes that realise it.
+
+Frames and units (stated once for the whole package): metres and radians; world z is up,
+forward is +x and lateral is +y (left). The paper calls forward "z" and lateral "x".
+
+Every terrain is flat across (no dependence on y). The slopes follow the paper: smooth,
+5.5 cm high, 50 cm long, steepest (9.8 degrees) midway. A raised cosine
+h(x) = (H/2)(1 - cos(pi (x - x0) / L)) fits all three numbers exactly: its steepest slope is
+pi H / (2 L) = 0.1728 = 9.80 degrees.
+
+MJX meets a heightfield against the feet at several times the cost of a plane (measured in
+../shared/reference/mjx-notes.md). Because h is smooth and the contact spheres are small, each
+foot sphere instead gets its own plane, placed at every physics step tangent to h under the
+sphere. For a curvature radius >= 0.9 m (the slopes' tightest) and 5 mm spheres the contact
+point is off by under 0.02 mm, so this is the heightfield's contact at a plane's price.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+TERRAINS: tuple[str, ...] = ("flat", "up", "down", "sine")
+"""Terrain names, in the order of their integer ids.
+
+flat: h = 0.  up: 0, then the raised cosine up to H, then H.  down: H, down to 0, then 0.
+sine: H, down to 0 and back up to H over 2 L (the paper's 80 s "full slope" test).
+"""
+
+SLOPE_HEIGHT = 0.055  # m, H
+SLOPE_LENGTH = 0.5  # m, L (one half-period of the cosine)
+SLOPE_START_X = 0.16  # m: the slope begins 10 cm ahead of the toes (toes at x = 0.06 m)
+
+
+def terrain_id(name: str) -> int:
+    """The integer id of a terrain name; a clear error for an unknown one."""
+    if name not in TERRAINS:
+        raise ValueError(f"unknown terrain {name!r}; valid terrains: {', '.join(TERRAINS)}")
+    return TERRAINS.index(name)
+
+
+def _rise(x: jax.Array) -> jax.Array:
+    """0 before the slope, raised cosine over [x0, x0 + L], 1 after: the unit climb."""
+    u = jnp.clip((x - SLOPE_START_X) / SLOPE_LENGTH, 0.0, 1.0)
+    return 0.5 * (1.0 - jnp.cos(jnp.pi * u))
+
+
+def height(x: jax.Array, terrain: jax.Array | int) -> jax.Array:
+    """Ground height (m) at forward position x (m) on terrain id `terrain`; broadcasts."""
+    up = _rise(x)
+    # sine: down over [x0, x0 + L], then up over [x0 + L, x0 + 2 L]
+    sine = 1.0 - _rise(x) + _rise(x - SLOPE_LENGTH)
+    unit = jnp.select(
+        [terrain == 0, terrain == 1, terrain == 2], [jnp.zeros_like(x), up, 1.0 - up], sine
+    )
+    return SLOPE_HEIGHT * unit
+
+
+def slope(x: jax.Array, terrain: jax.Array | int) -> jax.Array:
+    """dh/dx (dimensionless) at x; broadcasts over x."""
+    grad = jax.grad(lambda xi: height(xi, terrain))
+    return jnp.vectorize(grad)(x)
+
+
+def contact_planes(points: jax.Array, terrain: jax.Array | int) -> tuple[jax.Array, jax.Array]:
+    """Poses of the ground planes tangent to h below each contact point.
+
+    points: f32[K, 3] world positions of the foot spheres.
+    Returns (pos f32[K, 3], quat f32[K, 4]) for the K mocap planes: each plane touches h at
+    the sphere's x and is tilted about the lateral axis by atan(dh/dx).
+    """
+    x = points[:, 0]
+    pos = jnp.stack([x, points[:, 1], height(x, terrain)], axis=-1)
+    half = 0.5 * jnp.arctan(slope(x, terrain))
+    # rotation about +y by -theta turns the plane's normal from +z to (-h', 0, 1)/norm
+    quat = jnp.stack([jnp.cos(half), jnp.zeros_like(x), -jnp.sin(half), jnp.zeros_like(x)], -1)
+    return pos, quat
+
+
+def height_np(x: np.ndarray, name: str) -> np.ndarray:
+    """Host-side height profile for plots and heightfields."""
+    return np.asarray(height(jnp.asarray(x, jnp.float32), terrain_id(name)))

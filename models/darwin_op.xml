@@ -1,0 +1,220 @@
+<!--
+  DARwIn-OP humanoid, written for mjxgp from published numbers only (no file of the sources
+  below was copied). Sources:
+    [K] ROBOTIS DARwIn-OP walking framework, Kinematics.cpp: LEG_SIDE_OFFSET 37.0 mm,
+        THIGH_LENGTH 93.0 mm, CALF_LENGTH 93.0 mm, ANKLE_LENGTH 33.5 mm.
+    [W] Cyberbotics Webots Darwin-op.proto (numbers only): link masses, hip anchors
+        (+-0.037, -0.1222, -0.005) m from the body origin, foot box 0.066 x 0.013 x 0.105 m,
+        MX-28 maxTorque 2.5 N m, maxVelocity 12.26 rad/s, dampingConstant 0.002.
+    [H] HumaRobotics darwin_description URDF (BSD): hip yaw 28.652 mm above hip roll.
+    [B] bit-bots robotis_op_common darwin leg xacro (BSD): joint limits.
+    [P] MuJoCo Playground OP3: MJX solver settings for a robot of this class.
+  Total mass 2.925 kg, as the Webots model sums to.
+
+  Frames and units: metres, radians, kilograms. World z is up, forward is +x, lateral +y
+  (left). The paper calls forward "z" and lateral "x".
+
+  Joint sign convention (ours; [B]'s left and right legs mirror each other, so we mirror the
+  axes instead and both legs share one set of ranges): for each leg
+    hip_yaw   + turns the toes outward        hip_roll  + moves the foot outward
+    hip_pitch + swings the thigh forward      knee      + bends the knee
+    ankle_pitch, ankle_roll: the feet stay parallel to the ground when
+    ankle_pitch = knee - hip_pitch and ankle_roll = -hip_roll (mjxgp.sim.cpg uses this).
+  Ranges are [B]'s, mapped to this convention, taking the narrower side where left and right
+  differ by a few hundredths.
+
+  Contact: for MJX speed only 4 small spheres under each sole touch the ground, each through an
+  explicit <pair> with its own ground plane. The 8 planes sit on mocap bodies that the
+  simulation places, at every physics step, tangent to the terrain height h(x) under their
+  sphere (mjxgp/sim/terrain.py): for a terrain that varies smoothly along x this is the same
+  contact as a heightfield (curvature radius >= 0.9 m against 5 mm spheres) at the cost of a
+  plane. Nothing else collides: falls are detected from the torso pose, not from contacts.
+-->
+<mujoco model="darwin_op">
+  <compiler angle="radian" autolimits="true"/>
+
+  <!-- [P]: Newton with 1 iteration skips the solver loop under MJX; ls_iterations costs time
+       linearly under vmap; eulerdamp off. Checked against MuJoCo C at default settings in
+       tests/test_sim_reference.py and BENCHMARKS.md. -->
+  <option timestep="0.004" iterations="1" ls_iterations="5" solver="Newton" cone="pyramidal">
+    <flag eulerdamp="disable"/>
+  </option>
+
+  <default>
+    <geom contype="0" conaffinity="0" rgba="0.55 0.55 0.6 1"/>
+    <!-- MX-28: stall torque 2.5 N m [W]; kp from the servo's default P gain, order of [P]. -->
+    <position kp="20" forcerange="-2.5 2.5" ctrllimited="false"/>
+    <joint damping="0.1" armature="0.01" limited="true"/>
+    <default class="foot_contact">
+      <geom type="sphere" size="0.005" rgba="0.9 0.3 0.2 1" friction="1.0 0.02 0.01"
+            condim="3" solref="0.01 1"/>
+    </default>
+    <default class="ground">
+      <geom type="plane" size="0.05 0.05 0.01" rgba="0.3 0.5 0.3 0.4" condim="3"
+            friction="1.0 0.02 0.01"/>
+    </default>
+  </default>
+
+  <worldbody>
+    <light pos="0 0 3" dir="0 0 -1" directional="true"/>
+    <!-- Visual floor only (contype 0): the contact surface is the mocap planes below. -->
+    <geom name="floor_visual" type="plane" size="5 2 0.05" rgba="0.8 0.85 0.8 1"/>
+
+    <!-- torso origin 0.3417 m above the soles with straight legs: 0.1222 [W] + 0.2195 [K] -->
+    <body name="torso" pos="0 0 0.3417">
+      <freejoint name="root"/>
+      <geom name="torso" type="box" size="0.045 0.06 0.06" pos="-0.01 0 0" mass="0.9756"/>
+      <site name="imu" pos="-0.01 0 0" size="0.01"/>
+      <body name="neck" pos="0 0 0.06">
+        <joint name="head_pan" axis="0 0 1" range="-1.6 1.6"/>
+        <geom type="cylinder" size="0.01 0.01" mass="0.0244"/>
+        <body name="head" pos="0 0 0.02">
+          <joint name="head_tilt" axis="0 -1 0" range="-0.7 0.9"/>
+          <geom name="head" type="box" size="0.04 0.045 0.04" pos="0 0 0.04" mass="0.158"/>
+        </body>
+      </body>
+
+      <!-- arms: shoulder pitch, shoulder roll, elbow; held by their servos at zero -->
+      <body name="l_shoulder" pos="0 0.082 0.03">
+        <joint name="l_shoulder_pitch" axis="0 -1 0" range="-3.14 3.14"/>
+        <geom type="box" size="0.012 0.012 0.012" mass="0.0259"/>
+        <body name="l_upper_arm" pos="0 0.015 0">
+          <joint name="l_shoulder_roll" axis="1 0 0" range="-0.8 1.6"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -0.06" size="0.015" mass="0.1684"/>
+          <body name="l_lower_arm" pos="0 0 -0.06">
+            <joint name="l_elbow" axis="0 -1 0" range="-1.6 0.2"/>
+            <geom type="capsule" fromto="0 0 0 0 0 -0.11" size="0.012" mass="0.0593"/>
+          </body>
+        </body>
+      </body>
+      <body name="r_shoulder" pos="0 -0.082 0.03">
+        <joint name="r_shoulder_pitch" axis="0 -1 0" range="-3.14 3.14"/>
+        <geom type="box" size="0.012 0.012 0.012" mass="0.0259"/>
+        <body name="r_upper_arm" pos="0 -0.015 0">
+          <joint name="r_shoulder_roll" axis="-1 0 0" range="-0.8 1.6"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -0.06" size="0.015" mass="0.1684"/>
+          <body name="r_lower_arm" pos="0 0 -0.06">
+            <joint name="r_elbow" axis="0 -1 0" range="-1.6 0.2"/>
+            <geom type="capsule" fromto="0 0 0 0 0 -0.11" size="0.012" mass="0.0593"/>
+          </body>
+        </body>
+      </body>
+
+      <!-- left leg: hip yaw axis 37 mm to the side [K], 28.652 mm above hip roll [H] -->
+      <body name="l_hip_yaw_link" pos="-0.005 0.037 -0.093548">
+        <joint name="l_hip_yaw" axis="0 0 1" range="-0.66 2.42"/>
+        <geom type="box" size="0.01 0.01 0.01" mass="0.0271"/>
+        <body name="l_hip_roll_link" pos="0 0 -0.028652">
+          <joint name="l_hip_roll" axis="1 0 0" range="-1.0 0.93"/>
+          <geom type="box" size="0.02 0.02 0.012" mass="0.1671"/>
+          <body name="l_thigh" pos="0 0 0">
+            <joint name="l_hip_pitch" axis="0 -1 0" range="-0.45 1.68"/>
+            <geom type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.022" mass="0.119"/>
+            <body name="l_shank" pos="0 0 -0.093">
+              <joint name="l_knee" axis="0 1 0" range="0 2.25"/>
+              <geom type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.02" mass="0.0703"/>
+              <body name="l_ankle_link" pos="0 0 -0.093">
+                <joint name="l_ankle_pitch" axis="0 -1 0" range="-1.22 1.22"/>
+                <geom type="box" size="0.02 0.02 0.012" mass="0.1671"/>
+                <body name="l_foot" pos="0 0 0">
+                  <joint name="l_ankle_roll" axis="1 0 0" range="-1.02 0.6"/>
+                  <!-- foot box 0.105 x 0.066 x 0.013 [W]; its sole is 33.5 mm below the ankle [K] -->
+                  <geom name="l_foot" type="box" size="0.0525 0.033 0.0065" pos="0.01 0.008 -0.027"
+                        mass="0.0794"/>
+                  <geom name="l_toe_out" class="foot_contact" pos="0.055 0.036 -0.0285"/>
+                  <geom name="l_toe_in" class="foot_contact" pos="0.055 -0.020 -0.0285"/>
+                  <geom name="l_heel_out" class="foot_contact" pos="-0.035 0.036 -0.0285"/>
+                  <geom name="l_heel_in" class="foot_contact" pos="-0.035 -0.020 -0.0285"/>
+                  <site name="l_sole" type="box" size="0.06 0.04 0.012" pos="0.01 0.008 -0.0335"/>
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+
+      <!-- right leg: the mirror image of the left -->
+      <body name="r_hip_yaw_link" pos="-0.005 -0.037 -0.093548">
+        <joint name="r_hip_yaw" axis="0 0 -1" range="-0.66 2.42"/>
+        <geom type="box" size="0.01 0.01 0.01" mass="0.0271"/>
+        <body name="r_hip_roll_link" pos="0 0 -0.028652">
+          <joint name="r_hip_roll" axis="-1 0 0" range="-1.0 0.93"/>
+          <geom type="box" size="0.02 0.02 0.012" mass="0.1671"/>
+          <body name="r_thigh" pos="0 0 0">
+            <joint name="r_hip_pitch" axis="0 -1 0" range="-0.45 1.68"/>
+            <geom type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.022" mass="0.119"/>
+            <body name="r_shank" pos="0 0 -0.093">
+              <joint name="r_knee" axis="0 1 0" range="0 2.25"/>
+              <geom type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.02" mass="0.0703"/>
+              <body name="r_ankle_link" pos="0 0 -0.093">
+                <joint name="r_ankle_pitch" axis="0 -1 0" range="-1.22 1.22"/>
+                <geom type="box" size="0.02 0.02 0.012" mass="0.1671"/>
+                <body name="r_foot" pos="0 0 0">
+                  <joint name="r_ankle_roll" axis="-1 0 0" range="-1.02 0.6"/>
+                  <geom name="r_foot" type="box" size="0.0525 0.033 0.0065" pos="0.01 -0.008 -0.027"
+                        mass="0.0794"/>
+                  <geom name="r_toe_out" class="foot_contact" pos="0.055 -0.036 -0.0285"/>
+                  <geom name="r_toe_in" class="foot_contact" pos="0.055 0.020 -0.0285"/>
+                  <geom name="r_heel_out" class="foot_contact" pos="-0.035 -0.036 -0.0285"/>
+                  <geom name="r_heel_in" class="foot_contact" pos="-0.035 0.020 -0.0285"/>
+                  <site name="r_sole" type="box" size="0.06 0.04 0.012" pos="0.01 -0.008 -0.0335"/>
+                </body>
+              </body>
+            </body>
+          </body>
+        </body>
+      </body>
+    </body>
+
+    <!-- One ground plane per foot sphere, placed by the simulation (see the header). -->
+    <body name="ground_l_toe_out" mocap="true"><geom name="ground_l_toe_out" class="ground"/></body>
+    <body name="ground_l_toe_in" mocap="true"><geom name="ground_l_toe_in" class="ground"/></body>
+    <body name="ground_l_heel_out" mocap="true"><geom name="ground_l_heel_out" class="ground"/></body>
+    <body name="ground_l_heel_in" mocap="true"><geom name="ground_l_heel_in" class="ground"/></body>
+    <body name="ground_r_toe_out" mocap="true"><geom name="ground_r_toe_out" class="ground"/></body>
+    <body name="ground_r_toe_in" mocap="true"><geom name="ground_r_toe_in" class="ground"/></body>
+    <body name="ground_r_heel_out" mocap="true"><geom name="ground_r_heel_out" class="ground"/></body>
+    <body name="ground_r_heel_in" mocap="true"><geom name="ground_r_heel_in" class="ground"/></body>
+  </worldbody>
+
+  <contact>
+    <pair geom1="l_toe_out" geom2="ground_l_toe_out"/>
+    <pair geom1="l_toe_in" geom2="ground_l_toe_in"/>
+    <pair geom1="l_heel_out" geom2="ground_l_heel_out"/>
+    <pair geom1="l_heel_in" geom2="ground_l_heel_in"/>
+    <pair geom1="r_toe_out" geom2="ground_r_toe_out"/>
+    <pair geom1="r_toe_in" geom2="ground_r_toe_in"/>
+    <pair geom1="r_heel_out" geom2="ground_r_heel_out"/>
+    <pair geom1="r_heel_in" geom2="ground_r_heel_in"/>
+  </contact>
+
+  <actuator>
+    <position name="head_pan" joint="head_pan"/>
+    <position name="head_tilt" joint="head_tilt"/>
+    <position name="l_shoulder_pitch" joint="l_shoulder_pitch"/>
+    <position name="l_shoulder_roll" joint="l_shoulder_roll"/>
+    <position name="l_elbow" joint="l_elbow"/>
+    <position name="r_shoulder_pitch" joint="r_shoulder_pitch"/>
+    <position name="r_shoulder_roll" joint="r_shoulder_roll"/>
+    <position name="r_elbow" joint="r_elbow"/>
+    <position name="l_hip_yaw" joint="l_hip_yaw"/>
+    <position name="l_hip_roll" joint="l_hip_roll"/>
+    <position name="l_hip_pitch" joint="l_hip_pitch"/>
+    <position name="l_knee" joint="l_knee"/>
+    <position name="l_ankle_pitch" joint="l_ankle_pitch"/>
+    <position name="l_ankle_roll" joint="l_ankle_roll"/>
+    <position name="r_hip_yaw" joint="r_hip_yaw"/>
+    <position name="r_hip_roll" joint="r_hip_roll"/>
+    <position name="r_hip_pitch" joint="r_hip_pitch"/>
+    <position name="r_knee" joint="r_knee"/>
+    <position name="r_ankle_pitch" joint="r_ankle_pitch"/>
+    <position name="r_ankle_roll" joint="r_ankle_roll"/>
+  </actuator>
+
+  <sensor>
+    <accelerometer name="accel" site="imu"/>
+    <gyro name="gyro" site="imu"/>
+    <touch name="l_touch" site="l_sole"/>
+    <touch name="r_touch" site="r_sole"/>
+  </sensor>
+</mujoco>
