@@ -1,7 +1,7 @@
 """The CPG controller of paper section 2: phase oscillators driving four motor programs.
 
 Each leg i has a phase phi_i of constant frequency; the legs are in strict alternation
-(phi_r = phi_l + pi). Each of the four motor programs j (MOTOR_PROGRAMS order: hip roll, hip
+(phi_r = phi_l + pi). Each of the four motor programs j (mjxgp.gp.PROGRAM_NAMES order: hip roll, hip
 yaw, hip pitch, knee) is a right-hand side z_dot = E_j(z, phi, phidot[, sensors]), shared by
 both legs (the model mirrors the legs' axes, so equal z means mirror-image postures) and
 integrated by explicit Euler at the control period. The ankles follow so that the feet stay
@@ -10,7 +10,7 @@ During the first `ramp_s` seconds the commanded posture moves linearly from the 
 to the program output (paper section 4).
 
 A right-hand side is any function `rhs(params, inputs) -> zdot` with inputs f32[2, 4, 11]
-(legs x programs x INPUTS) and zdot f32[2, 4] (rad/s): the GP interpreter is one, the
+(legs x programs x INPUT_NAMES) and zdot f32[2, 4] (rad/s): the GP interpreter is one, the
 hand-tuned gait of eq. 1 (mjxgp.sim.gait) another.
 """
 
@@ -23,10 +23,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-INPUTS: tuple[str, ...] = ("phi", "phidot", "z", "ax", "ay", "az", "gx", "gy", "gz", "tl", "tr")
-"""Program inputs, eq. 6 and 7. phi in [0, 2 pi); phidot in rad/s; z in rad; the accelerometer
-and gyroscope (IMU site frame = torso frame) normalised by their full-scale ranges; touch 0/1."""
-N_SENSORS = 8
+from mjxgp.gp.tokens import INPUT_NAMES
+
+# Program inputs (eq. 6 and 7), in INPUT_NAMES order: phi in [0, 2 pi); phidot in rad/s; z in
+# rad; the accelerometer and gyroscope (IMU site = torso frame) normalised by their full-scale
+# ranges; the touch sensors 0/1.
+N_SENSORS = len(INPUT_NAMES) - 3
 
 RightHandSide = Callable[[Any, jax.Array], jax.Array]
 
@@ -66,7 +68,7 @@ def normalise_sensors(
 
 
 def program_inputs(z: jax.Array, t: jax.Array, sensors: jax.Array, cfg: CPGConfig) -> jax.Array:
-    """f32[2, 4, 11]: the input vector of every (leg, program) pair, in INPUTS order.
+    """f32[2, 4, 11]: the input vector of every (leg, program) pair, in INPUT_NAMES order.
 
     z f32[2, 4] (rad), sensors f32[8] (normalised; zeros to disable feedback).
     """

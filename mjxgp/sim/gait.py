@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxgp.sim.cpg import INPUTS
+from mjxgp.gp.tokens import INPUT_NAMES
 
-_PHI, _PHIDOT, _Z = (INPUTS.index(n) for n in ("phi", "phidot", "z"))
+_PHI, _PHIDOT, _Z = (INPUT_NAMES.index(n) for n in ("phi", "phidot", "z"))
 
 
 @jax.tree_util.register_dataclass

@@ -23,8 +23,6 @@ LEG_JOINTS: tuple[str, ...] = (
     "ankle_pitch",
     "ankle_roll",
 )
-MOTOR_PROGRAMS: tuple[str, ...] = ("hip_roll", "hip_yaw", "hip_pitch", "knee")
-"""The four evolved motor programs, in the order of an individual's programs (paper Fig. 1)."""
 
 FOOT_SPHERES: tuple[str, ...] = tuple(
     f"{leg}_{c}" for leg in LEGS for c in ("toe_out", "toe_in", "heel_out", "heel_in")

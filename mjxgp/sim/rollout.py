@@ -1,0 +1,189 @@
+"""The batched MJX evaluation: a whole population on every stage of a scenario, in one loop.
+
+All individuals and all stages advance together: one lax.scan over control periods, each
+period vmapped over worlds (individuals x stages) and holding an inner scan over the physics
+substeps. There is no Python loop over individuals, stages or steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from mjxgp.gp import GPConfig, Programs, evaluate
+from mjxgp.sim.cpg import RightHandSide, controller_step, initial_z, normalise_sensors
+from mjxgp.sim.fitness import fitness
+from mjxgp.sim.model import robot_index
+from mjxgp.sim.physics import SimConfig, build_model, fallen, initial_data
+from mjxgp.sim.scenario import Scenario
+from mjxgp.sim.terrain import contact_planes, terrain_id
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """Per control period, recorded only when asked. Shapes [N, S, T, ...], metres."""
+
+    com: jax.Array  # f32[N, S, T, 3] whole-robot centre of mass
+    feet: jax.Array  # f32[N, S, T, 2, 3] foot body origins (left, right)
+    feet_yaw: jax.Array  # f32[N, S, T, 2] foot heading about +z (rad)
+    touch: jax.Array  # bool[N, S, T, 2]
+    active: jax.Array  # bool[N, S, T] before the stage's fall or early stop
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EvalResult:
+    """Per individual and stage. Displacements are the torso's, from the stage's start (m)."""
+
+    fitness: jax.Array  # f32[N], eq. 8
+    forward: jax.Array  # f32[N, S]
+    lateral: jax.Array  # f32[N, S]
+    fell: jax.Array  # bool[N, S] v_fall
+    invalid: jax.Array  # bool[N] v_nan: impossible joint position or non-finite state
+    trajectory: Trajectory | None = None
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _World:
+    data: mjx.Data
+    z: jax.Array  # f32[2, 4]
+    disp: jax.Array  # f32[2] frozen at a fall or an early stop
+    done: jax.Array  # bool
+    fell: jax.Array  # bool
+    invalid: jax.Array  # bool
+
+
+def gp_rhs(programs: Programs, inputs: jax.Array, cfg: GPConfig = GPConfig()) -> jax.Array:
+    """The GP interpreter as a right-hand side: programs Programs[4, L], inputs f32[2, 4, 11]
+    -> z_dot f32[2, 4]; program j (PROGRAM_NAMES order) drives joint j of both legs."""
+    per_program = jax.vmap(lambda p, x: evaluate(p, x, cfg))  # over the 4 programs
+    return jax.vmap(per_program, in_axes=(None, 0))(programs, inputs)  # over the 2 legs
+
+
+def make_evaluator(
+    scenario: Scenario,
+    sim: SimConfig | None = None,
+    *,
+    feedback: bool = True,
+    record: bool = False,
+    rhs: RightHandSide = gp_rhs,
+) -> Callable[[Any], EvalResult]:
+    """Build the jitted population evaluation for a scenario.
+
+    The returned function takes the individuals' parameters with a leading axis N (for the
+    default `rhs`, Programs[N, 4, L]) and returns an EvalResult. `feedback=False` replaces
+    every sensor input by zero (the paper's disabled-feedback test). `record=True` adds the
+    trajectories; with it off, nothing is stacked over time.
+    """
+    sim = sim or SimConfig()
+    m = build_model(sim)
+    mx = mjx.put_model(m)
+    idx = robot_index(m)
+    cpg = sim.cpg
+    n_sub = sim.n_substeps(m)
+    steps = round(scenario.duration_s / cpg.control_dt)
+    terrains = jnp.asarray([terrain_id(t) for t in scenario.terrains], jnp.int32)
+    starts = [mjx.put_data(m, initial_data(m, t, cpg)) for t in scenario.terrains]
+    start = jax.tree.map(lambda *xs: jnp.stack(xs), *starts)  # [S, ...]
+    leg_range = jnp.asarray(idx.leg_range, jnp.float32)
+    leg_ctrl = jnp.asarray(idx.leg_ctrl.ravel())
+    spheres, mocap = jnp.asarray(idx.sphere_geoms), jnp.asarray(idx.sphere_mocap)
+    max_forward = np.inf if scenario.max_forward_m is None else scenario.max_forward_m
+    torso, feet = idx.torso_body, jnp.asarray(idx.foot_bodies)
+
+    def physics_step(d: mjx.Data, terrain: jax.Array) -> mjx.Data:
+        pos, quat = contact_planes(d.geom_xpos[spheres], terrain)
+        d = d.replace(
+            mocap_pos=d.mocap_pos.at[mocap].set(pos), mocap_quat=d.mocap_quat.at[mocap].set(quat)
+        )
+        return mjx.step(mx, d)
+
+    def control_period(params, terrain, d0, w: _World, k):
+        d = w.data
+        t = k.astype(jnp.float32) * cpg.control_dt
+        sensors = normalise_sensors(
+            d.sensordata[idx.accel_adr : idx.accel_adr + 3],
+            d.sensordata[idx.gyro_adr : idx.gyro_adr + 3],
+            d.sensordata[idx.touch_adr],
+            cpg,
+        )
+        sensors = sensors if feedback else jnp.zeros_like(sensors)
+        z, q, bad = controller_step(rhs, params, w.z, t, sensors, leg_range, cpg)
+        d = d.replace(ctrl=d.ctrl.at[leg_ctrl].set(q.ravel()))
+        d, _ = jax.lax.scan(lambda dd, _: (physics_step(dd, terrain), None), d, None, n_sub)
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        # a world whose physics blew up restarts from its start state, so no NaN spreads
+        d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, d0)
+        pos = d.xpos[torso]
+        disp_now = pos[:2] - d0.xpos[torso, :2]
+        fell_now = fallen(pos, d.xmat[torso, 2, 2], terrain, sim) & finite
+        live = ~w.done
+        disp = jnp.where(live & finite, disp_now, w.disp)
+        done = w.done | ~finite | fell_now | (disp[0] >= max_forward)
+        w = _World(
+            data=d,
+            z=z,
+            disp=disp,
+            done=done,
+            fell=w.fell | (live & fell_now),
+            invalid=w.invalid | bad | ~finite,
+        )
+        if not record:
+            return w, None
+        xmat = d.xmat[feet]
+        rec = (
+            d.subtree_com[torso],
+            d.xpos[feet],
+            jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0]),
+            d.sensordata[idx.touch_adr] > cpg.touch_threshold,
+            ~w.done,
+        )
+        return w, rec
+
+    # worlds: [N individuals, S stages]; params are shared by the stages of an individual
+    over_stages = jax.vmap(control_period, in_axes=(None, 0, 0, 0, None))
+    over_worlds = jax.vmap(over_stages, in_axes=(0, None, None, 0, None))
+
+    @jax.jit
+    def evaluate(params: Any) -> EvalResult:
+        n = jax.tree.leaves(params)[0].shape[0]
+        s = scenario.n_stages
+        z0 = initial_z(cpg)
+        world = _World(
+            data=jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), start),
+            z=jnp.broadcast_to(z0, (n, s, *z0.shape)),
+            disp=jnp.zeros((n, s, 2)),
+            done=jnp.zeros((n, s), bool),
+            fell=jnp.zeros((n, s), bool),
+            invalid=jnp.zeros((n, s), bool),
+        )
+
+        def body(w, k):
+            return over_worlds(params, terrains, start, w, k)
+
+        w, rec = jax.lax.scan(body, world, jnp.arange(steps))
+        forward, lateral = w.disp[..., 0], w.disp[..., 1]
+        invalid = jnp.any(w.invalid, axis=-1)
+        traj = None
+        if record:
+            # scan stacks time first: [T, N, S, ...] -> [N, S, T, ...]
+            com, fpos, fyaw, touch, active = (jnp.moveaxis(r, 0, 2) for r in rec)
+            traj = Trajectory(com=com, feet=fpos, feet_yaw=fyaw, touch=touch, active=active)
+        return EvalResult(
+            fitness=fitness(forward, lateral, w.fell, invalid, scenario.c_fall, scenario.c_nan),
+            forward=forward,
+            lateral=lateral,
+            fell=w.fell,
+            invalid=invalid,
+            trajectory=traj,
+        )
+
+    return evaluate
