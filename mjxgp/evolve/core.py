@@ -1,0 +1,385 @@
+"""One GP generation for every run and controller at once, as pure functions.
+
+Axes: R runs x C controllers x P individuals x 4 motor programs x L tokens. A generation
+flattens R x C x P into one batch, evaluates it once (one batched MJX loop over all runs,
+controllers and stages), then varies each (run, controller) population independently with
+``next_generation`` vmapped over (R, C).
+
+State semantics (what a checkpoint at generation ``g`` holds, see :class:`EvolutionState`):
+``programs`` is population ``g``, not yet evaluated; ``keys`` is the key that will vary it into
+population ``g + 1``; ``parents`` is the evaluation of population ``g - 1`` (the fitnesses that
+selected population ``g``); ``champion`` is the best individual of generations ``0 .. g - 1``.
+Evaluation is deterministic, so resuming from this state continues the run exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from mjxgp import gp
+from mjxgp.config import TrainConfig
+from mjxgp.gp import PAD, Programs
+
+EvaluateFn = Callable[[Programs], Any]
+"""``Programs[N, 4, L] -> EvalResult`` with ``fitness f32[N]``, ``forward``/``lateral``
+``f32[N, S]`` (m), ``fell bool[N, S]``, ``invalid bool[N]`` (see :mod:`mjxgp.sim`)."""
+
+# A non-finite fitness would poison selection and the statistics: count it as a failure worse
+# than any penalty of eq. 8 (c_nan = 10 in the paper).
+FITNESS_FLOOR = -1e3
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Evaluation:
+    """Evaluation of a whole batch of populations, shaped ``[R, C, P, ...]``.
+
+    Attributes:
+        fitness: f32[R, C, P], eq. 8 (m).
+        forward: f32[R, C, P, S] forward displacement per stage (m).
+        lateral: f32[R, C, P, S] lateral displacement per stage (m).
+        fell: bool[R, C, P, S] the robot fell in that stage.
+        invalid: bool[R, C, P] v_nan: impossible joint position or non-finite state.
+    """
+
+    fitness: jax.Array
+    forward: jax.Array
+    lateral: jax.Array
+    fell: jax.Array
+    invalid: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Champion:
+    """Best individual so far of each (run, controller).
+
+    Attributes:
+        programs: Programs[R, C, 4, L].
+        fitness: f32[R, C] (-inf before any evaluation).
+        generation: int32[R, C] generation it was evaluated in (-1 before any).
+        forward, lateral: f32[R, C, S] its displacements per stage (m).
+        fell: bool[R, C, S].
+    """
+
+    programs: Programs
+    fitness: jax.Array
+    generation: jax.Array
+    forward: jax.Array
+    lateral: jax.Array
+    fell: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class EvolutionState:
+    """All runs and controllers of one command at generation ``generation``.
+
+    Attributes:
+        programs: Programs[R, C, P, 4, L], population ``generation`` (not yet evaluated).
+        keys: uint32[R, C, 2] raw PRNG keys that vary ``programs`` into the next population.
+        generation: int32[] index of ``programs`` = generations evaluated so far.
+        parents: :class:`Evaluation` of population ``generation - 1`` (NaN at generation 0).
+        champion: :class:`Champion` over generations ``0 .. generation - 1``.
+    """
+
+    programs: Programs
+    keys: jax.Array
+    generation: jax.Array
+    parents: Evaluation
+    champion: Champion
+
+    @property
+    def fitness(self) -> jax.Array:
+        """f32[R, C, P] fitness of the last evaluated population (``parents``)."""
+        return self.parents.fitness
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Metrics:
+    """Per-(run, controller) statistics of one evaluated generation.
+
+    Attributes:
+        generation: int32[] generation evaluated.
+        best, mean, median: f32[R, C] fitness statistics.
+        best_index: int32[R, C] index of the best individual in its population.
+        best_programs: Programs[R, C, 4, L] the best individual.
+        best_forward, best_lateral: f32[R, C, S] its displacements (m).
+        best_fell: bool[R, C, S].
+        fall_rate: f32[R, C] fraction of (individual, stage) evaluations that fell.
+        nan_rate: f32[R, C] fraction of individuals flagged v_nan.
+        mean_length: f32[R, C] mean program length (tokens per motor program).
+    """
+
+    generation: jax.Array
+    best: jax.Array
+    mean: jax.Array
+    median: jax.Array
+    best_index: jax.Array
+    best_programs: Programs
+    best_forward: jax.Array
+    best_lateral: jax.Array
+    best_fell: jax.Array
+    fall_rate: jax.Array
+    nan_rate: jax.Array
+    mean_length: jax.Array
+
+
+def core_config(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` without the settings that cannot change a generation's computation.
+
+    Used as the static jit argument, so commands that differ only in I/O settings (out folder,
+    seed, generations, ...) share one compiled step.
+    """
+    return dataclasses.replace(
+        cfg,
+        exp="",
+        out=None,
+        resume=None,
+        overwrite=False,
+        generations=1,
+        checkpoint_every=1,
+        seed=0,
+        n_seeds=0,
+    )
+
+
+def sensors_mask(cfg: TrainConfig) -> jax.Array:
+    """bool[C]: which controllers use the sensor terminals (controller 2)."""
+    return jnp.asarray([c == 2 for c in cfg.controllers])
+
+
+def run_keys(key: jax.Array, cfg: TrainConfig) -> jax.Array:
+    """uint32[R, C, 2]: ``fold_in(fold_in(key, run), controller)`` for each run and controller.
+
+    ``run`` counts from ``cfg.first_run`` and ``controller`` is the controller's number (1 or 2),
+    so a (run, controller) stream is the same whatever else is in the batch.
+    """
+    runs = cfg.first_run + jnp.arange(cfg.runs)
+    ctrl = jnp.asarray(cfg.controllers)
+
+    def one(r: jax.Array, c: jax.Array) -> jax.Array:
+        return jax.random.fold_in(jax.random.fold_in(key, r), c)
+
+    return jax.vmap(lambda r: jax.vmap(lambda c: one(r, c))(ctrl))(runs)
+
+
+def _map_rc(fn: Callable, *args: Any, in_axes: tuple) -> Any:
+    """vmap ``fn`` over the (R, C) leading axes; ``in_axes`` entries: 'rc', 'c' or None."""
+    inner = tuple(0 if a in ("rc", "c") else None for a in in_axes)
+    outer = tuple(0 if a == "rc" else None for a in in_axes)
+    return jax.vmap(jax.vmap(fn, in_axes=inner), in_axes=outer)(*args)
+
+
+def init_state(cfg: TrainConfig, key: jax.Array, seeds: Programs | None) -> EvolutionState:
+    """Generation-0 state of every (run, controller).
+
+    Args:
+        cfg: training config (R = ``cfg.runs``, C = ``len(cfg.controllers)``,
+            P = ``cfg.population``).
+        key: base raw PRNG key, ``jax.random.PRNGKey(cfg.seed)``.
+        seeds: Programs[n_seeds, 4, L] hand-tuned seed individuals, first in every population.
+    """
+    keys = run_keys(key, cfg)
+    split = jax.vmap(jax.vmap(jax.random.split))(keys)  # [R, C, 2, 2]
+    init_keys, var_keys = split[:, :, 0], split[:, :, 1]
+    n = cfg.population
+
+    def init_one(k: jax.Array, sensors: jax.Array) -> Programs:
+        return gp.init_population(k, cfg.gp, n, sensors, seeds)
+
+    programs = _map_rc(init_one, init_keys, sensors_mask(cfg), in_axes=("rc", "c"))
+    r, c = cfg.runs, len(cfg.controllers)
+    s = cfg.n_stages
+    nan = jnp.full((r, c, n), jnp.nan, jnp.float32)
+    nan_s = jnp.full((r, c, n, s), jnp.nan, jnp.float32)
+    parents = Evaluation(
+        fitness=nan,
+        forward=nan_s,
+        lateral=nan_s,
+        fell=jnp.zeros((r, c, n, s), bool),
+        invalid=jnp.zeros((r, c, n), bool),
+    )
+    champion = Champion(
+        programs=jax.tree.map(lambda x: x[:, :, 0], programs),
+        fitness=jnp.full((r, c), -jnp.inf, jnp.float32),
+        generation=jnp.full((r, c), -1, jnp.int32),
+        forward=nan_s[:, :, 0],
+        lateral=nan_s[:, :, 0],
+        fell=jnp.zeros((r, c, s), bool),
+    )
+    return EvolutionState(
+        programs=programs,
+        keys=var_keys,
+        generation=jnp.zeros((), jnp.int32),
+        parents=parents,
+        champion=champion,
+    )
+
+
+def program_lengths(programs: Programs) -> jax.Array:
+    """int32[...]: tokens in use per program (``Programs[..., L] -> [...]``); PAD fills the end."""
+    return jnp.sum(programs.ops != PAD, axis=-1)
+
+
+def evaluate(programs: Programs, evaluate_fn: EvaluateFn) -> Evaluation:
+    """Evaluate ``Programs[R, C, P, 4, L]`` in ONE call of ``evaluate_fn`` on R*C*P individuals."""
+    lead = programs.ops.shape[:3]
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]), programs)
+    res = evaluate_fn(flat)
+
+    def back(x: jax.Array) -> jax.Array:
+        return jnp.reshape(x, lead + x.shape[1:])
+
+    return Evaluation(
+        fitness=back(res.fitness).astype(jnp.float32),
+        forward=back(res.forward).astype(jnp.float32),
+        lateral=back(res.lateral).astype(jnp.float32),
+        fell=back(res.fell).astype(bool),
+        invalid=back(res.invalid).astype(bool),
+    )
+
+
+def _pick(x: jax.Array, idx: jax.Array) -> jax.Array:
+    """x[r, c, idx[r, c], ...] for x shaped [R, C, P, ...]."""
+    return jax.vmap(jax.vmap(lambda a, i: a[i]))(x, idx)
+
+
+def compute_metrics(programs: Programs, ev: Evaluation, generation: jax.Array) -> Metrics:
+    """Statistics of one evaluated generation; ``ev.fitness`` must already be finite."""
+    f = ev.fitness
+    best_index = jnp.argmax(f, axis=-1).astype(jnp.int32)
+    return Metrics(
+        generation=generation,
+        best=jnp.max(f, axis=-1),
+        mean=jnp.mean(f, axis=-1),
+        median=jnp.median(f, axis=-1),
+        best_index=best_index,
+        best_programs=jax.tree.map(lambda x: _pick(x, best_index), programs),
+        best_forward=_pick(ev.forward, best_index),
+        best_lateral=_pick(ev.lateral, best_index),
+        best_fell=_pick(ev.fell, best_index),
+        fall_rate=jnp.mean(ev.fell.astype(jnp.float32), axis=(-2, -1)),
+        nan_rate=jnp.mean(ev.invalid.astype(jnp.float32), axis=-1),
+        mean_length=jnp.mean(program_lengths(programs).astype(jnp.float32), axis=(-2, -1)),
+    )
+
+
+def _update_champion(ch: Champion, m: Metrics) -> Champion:
+    better = m.best > ch.fitness  # [R, C]; ties keep the earlier champion
+
+    def sel(new: jax.Array, old: jax.Array) -> jax.Array:
+        mask = better.reshape(better.shape + (1,) * (new.ndim - 2))
+        return jnp.where(mask, new, old)
+
+    return Champion(
+        programs=jax.tree.map(sel, m.best_programs, ch.programs),
+        fitness=sel(m.best, ch.fitness),
+        generation=sel(jnp.broadcast_to(m.generation, better.shape), ch.generation),
+        forward=sel(m.best_forward, ch.forward),
+        lateral=sel(m.best_lateral, ch.lateral),
+        fell=sel(m.best_fell, ch.fell),
+    )
+
+
+def step(
+    state: EvolutionState, evaluate_fn: EvaluateFn, cfg: TrainConfig
+) -> tuple[EvolutionState, Metrics]:
+    """Evaluate population ``g`` once, measure it, and vary it into population ``g + 1``.
+
+    Pure: the same state gives the same result. Jit it with ``evaluate_fn`` and ``cfg`` static
+    (see :func:`jit_step`).
+    """
+    ev = evaluate(state.programs, evaluate_fn)
+    fitness = jnp.nan_to_num(
+        ev.fitness, nan=FITNESS_FLOOR, posinf=FITNESS_FLOOR, neginf=FITNESS_FLOOR
+    )
+    ev = dataclasses.replace(ev, fitness=fitness)
+    metrics = compute_metrics(state.programs, ev, state.generation)
+
+    split = jax.vmap(jax.vmap(jax.random.split))(state.keys)  # [R, C, 2, 2]
+    var_keys, next_keys = split[:, :, 0], split[:, :, 1]
+
+    def vary(k: jax.Array, p: Programs, f: jax.Array, sensors: jax.Array) -> Programs:
+        return gp.next_generation(k, p, f, cfg.gp, sensors)
+
+    children = _map_rc(
+        vary, var_keys, state.programs, fitness, sensors_mask(cfg), in_axes=("rc", "rc", "rc", "c")
+    )
+    new = EvolutionState(
+        programs=children,
+        keys=next_keys,
+        generation=state.generation + 1,
+        parents=ev,
+        champion=_update_champion(state.champion, metrics),
+    )
+    return new, metrics
+
+
+_init_jit = jax.jit(init_state, static_argnums=0)
+_step_jit = jax.jit(step, static_argnums=(1, 2))
+
+
+def jit_init(cfg: TrainConfig, key: jax.Array, seeds: Programs | None) -> EvolutionState:
+    """Compiled :func:`init_state`, shared by every config with the same :func:`core_config`."""
+    return _init_jit(core_config(cfg), key, seeds)
+
+
+def jit_step(
+    state: EvolutionState, evaluate_fn: EvaluateFn, cfg: TrainConfig
+) -> tuple[EvolutionState, Metrics]:
+    """Compiled :func:`step`, shared by every config with the same :func:`core_config`."""
+    return _step_jit(state, evaluate_fn, core_config(cfg))
+
+
+def initial_key(cfg: TrainConfig) -> jax.Array:
+    """uint32[2] base key of a command: ``PRNGKey(cfg.seed)``."""
+    return jax.random.PRNGKey(cfg.seed)
+
+
+# --------------------------------------------------------------------------------------------
+# State <-> plain nested dicts of arrays (what the checkpoint stores)
+# --------------------------------------------------------------------------------------------
+
+
+def _path_names(path: tuple) -> list[str]:
+    names = []
+    for p in path:
+        for attr in ("name", "key", "idx"):
+            if hasattr(p, attr):
+                names.append(str(getattr(p, attr)))
+                break
+        else:
+            names.append(str(p))
+    return names
+
+
+def to_tree(state: Any) -> dict[str, Any]:
+    """Nested dicts of arrays keyed by field names (any pytree of dataclasses)."""
+    out: dict[str, Any] = {}
+    for path, leaf in jax.tree_util.tree_flatten_with_path(state)[0]:
+        names = _path_names(path)
+        d = out
+        for n in names[:-1]:
+            d = d.setdefault(n, {})
+        d[names[-1]] = leaf
+    return out
+
+
+def from_tree(tree: dict[str, Any], like: Any) -> Any:
+    """Inverse of :func:`to_tree`: leaves of ``tree`` in the structure of ``like``."""
+    paths, treedef = jax.tree_util.tree_flatten_with_path(like)
+    leaves = []
+    for path, _ in paths:
+        d: Any = tree
+        for n in _path_names(path):
+            d = d[n]
+        leaves.append(d)
+    return jax.tree_util.tree_unflatten(treedef, leaves)
