@@ -142,7 +142,7 @@ class _Parser:
         if kind == "num":
             is_int = re.fullmatch(r"\d+", t) is not None
             value = float(t)
-            if not np.isfinite(np.float32(value)):
+            if not abs(value) <= float(np.finfo(np.float32).max):
                 raise ValueError(f"number {t!r} at position {pos} overflows float32")
             if is_int and int(t) == 0:
                 return _Node(ZERO)
