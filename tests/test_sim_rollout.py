@@ -1,0 +1,109 @@
+"""The batched MJX rollout, checked against MuJoCo C (population 8, CPU).
+
+Two evaluators are compiled for the whole module (compile time dominates on CPU): the
+hand-tuned gait on 30 s of flat ground, and GP programs on a 1 s scenario holding every
+terrain as a stage.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxgp.gp import GPConfig, init_population, parse, parse_population
+from mjxgp.sim import SCENARIOS, TERRAINS, Scenario, SimConfig, gait, make_evaluator
+from mjxgp.sim.reference import simulate_stage
+
+N = 8
+
+
+@pytest.fixture(scope="module")
+def gait_flat():
+    """MJX and MuJoCo C results of the 8 first seed gaits over the paper's 30 s."""
+    params = gait.variants(N)
+    result = make_evaluator(SCENARIOS["flat"], rhs=gait.gait_rhs)(params)
+    c_base = simulate_stage(gait.gait_rhs, gait.hand_tuned(), SCENARIOS["flat"], 0)
+    return jax.device_get(result), c_base
+
+
+def test_seed_gait_walks_in_mjx(gait_flat):
+    r, _ = gait_flat
+    assert r.forward.shape == (N, 1) and r.fitness.shape == (N,)
+    assert r.forward[0, 0] >= 0.3  # issue 2: at least 0.3 m in 30 s
+    assert abs(r.lateral[0, 0]) < 0.1
+    assert not r.fell[0, 0] and not r.invalid[0]
+    assert r.fitness[0] == pytest.approx(r.forward[0, 0] - abs(r.lateral[0, 0]))
+
+
+def test_seed_gait_walks_in_mujoco_c_and_agrees_with_mjx(gait_flat):
+    r, c = gait_flat
+    assert c.forward >= 0.3 and abs(c.lateral) < 0.1 and not c.fell and not c.invalid
+    # Same model, settings and controller code; float32 (MJX) against float64 (C) over 7500
+    # contact-rich steps drifts by a few cm, so 5 cm (under 10 % of the walk) is the bound.
+    assert abs(r.forward[0, 0] - c.forward) < 0.05
+    assert abs(r.lateral[0, 0] - c.lateral) < 0.05
+
+
+def test_fast_settings_do_not_change_the_gait():
+    """MuJoCo C with the model's fast MJX settings against accurate ones (1 ms, 100 solver
+    iterations, 50 line-search iterations)."""
+    fast = simulate_stage(gait.gait_rhs, gait.hand_tuned(), SCENARIOS["flat"], 0)
+    accurate = simulate_stage(
+        gait.gait_rhs,
+        gait.hand_tuned(),
+        SCENARIOS["flat"],
+        0,
+        SimConfig(timestep=0.001, iterations=100, ls_iterations=50),
+    )
+    assert not fast.fell and not accurate.fell
+    assert abs(fast.forward - accurate.forward) < 0.15 * accurate.forward
+    assert abs(fast.lateral - accurate.lateral) < 0.05
+
+
+ALL_TERRAINS = Scenario(terrains=TERRAINS, duration_s=1.0, max_forward_m=0.8, c_fall=0.2)
+EXPLODING = ("exp(exp(exp(z * 60)))", "z / 0", "phi * 60 * 60", "exp(60) * phidot")
+
+
+@pytest.fixture(scope="module")
+def gp_programs():
+    cfg = GPConfig()
+    pop = init_population(
+        jax.random.PRNGKey(0), cfg, N, True, parse_population(gait.seed_texts(2), cfg)
+    )
+    bad = [parse(t, cfg) for t in EXPLODING]
+    ops = pop.ops.at[N - 1].set(jnp.stack([b.ops for b in bad]))
+    consts = pop.consts.at[N - 1].set(jnp.stack([b.consts for b in bad]))
+    return dataclasses.replace(pop, ops=ops, consts=consts)
+
+
+@pytest.fixture(scope="module")
+def gp_all_terrains(gp_programs):
+    return jax.device_get(make_evaluator(ALL_TERRAINS, record=True)(gp_programs))
+
+
+def test_population_rollout_on_every_terrain(gp_all_terrains):
+    r = gp_all_terrains
+    s = len(TERRAINS)
+    assert r.fitness.shape == (N,) and r.forward.shape == (N, s) and r.fell.shape == (N, s)
+    assert np.all(np.isfinite(r.fitness))
+    assert np.all(np.isfinite(r.forward)) and np.all(np.isfinite(r.lateral))
+    steps = round(ALL_TERRAINS.duration_s / SimConfig().cpg.control_dt)
+    assert r.trajectory.com.shape == (N, s, steps, 3)
+    assert r.trajectory.touch.shape == (N, s, steps, 2)
+    # the seeds stand during the first second of their ramp on every terrain
+    assert not r.fell[:2].any() and not r.invalid[:2].any()
+    assert np.all(r.trajectory.touch[:2, :, -1])
+    # the centre of mass starts above the stage's own ground: 5.5 cm higher on the plateaus
+    z0 = r.trajectory.com[0, :, 0, 2]
+    assert z0[TERRAINS.index("down")] - z0[TERRAINS.index("flat")] == pytest.approx(
+        0.055, abs=0.005
+    )
+
+
+def test_exploding_controller_is_flagged_and_penalised(gp_all_terrains):
+    r = gp_all_terrains
+    assert r.invalid[N - 1]
+    assert np.isfinite(r.fitness[N - 1])
+    assert r.fitness[N - 1] <= -ALL_TERRAINS.c_nan + 1.0
