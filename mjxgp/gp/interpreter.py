@@ -16,6 +16,8 @@ Invalid programs (stack underflow) read zeros from the empty slots; they do not 
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -174,6 +176,7 @@ def evaluate(programs: Programs, inputs: jax.Array, cfg: GPConfig = _DEFAULT_CFG
     )
 
 
+@partial(jax.jit, static_argnames=("cfg",))
 def evaluate_batch(
     programs: Programs, inputs: jax.Array, cfg: GPConfig = _DEFAULT_CFG
 ) -> jax.Array:

@@ -12,6 +12,7 @@ Structure (all batched over leading axes, O(L^2) masks, no loops over tokens):
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -156,6 +157,7 @@ def random_tree(
     return Programs(ops, consts)
 
 
+@partial(jax.jit, static_argnames=("cfg",))
 def is_valid(programs: Programs, cfg: GPConfig) -> jax.Array:
     """Jittable validity mask over leading axes: opcode range, PAD only after the end, stack
     never underflows and ends with one value, depth <= max_depth, finite constants."""
