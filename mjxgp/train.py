@@ -1,0 +1,442 @@
+"""Main command: ``python -m mjxgp.train exp=<name> [key=value ...]`` or ``resume=<run folder>``.
+
+All I/O lives here; the evolution itself is the pure :func:`mjxgp.evolve.step`.
+
+Run folder layout::
+
+    config.json          resolved TrainConfig (``resume=`` reads it back)
+    checkpoints/<g>/     orbax: state = EvolutionState at generation g (population g, not yet
+                         evaluated, the key that varies it, the evaluation of population g - 1
+                         and the champion of generations < g), meta = JSON with a digest
+    best.jsonl           per generation and (run, controller): the best individual, infix + tokens
+    metrics.jsonl        per generation and (run, controller): the logged statistics
+    tb/run<r>_c<c>/      tensorboardX event files
+    summary.json         the best individual of each (run, controller) over the whole evolution
+
+A checkpoint is written after the logs of its generations, so on resume the logs are cut back
+to the checkpoint and the rerun generations are logged again, once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import functools
+import hashlib
+import json
+import math
+import shutil
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from mjxgp import config as C
+from mjxgp.config import ConfigError, TrainConfig
+
+MakeEvaluate = Callable[[TrainConfig], Any]
+"""``cfg -> evaluate_fn``, the seam where tests inject a fake simulator."""
+
+CHECKPOINT_DIR = "checkpoints"
+MAX_TO_KEEP = 3  # more than one, so a corrupt last checkpoint can fall back to the previous
+
+
+def default_evaluator(cfg: TrainConfig) -> Any:
+    """The batched MJX evaluator of ``cfg.scenario`` (feedback wired only if controller 2 runs).
+
+    Cached, so commands in one process with the same scenario share one compiled step.
+    """
+    return _evaluator(cfg.scenario, cfg.sim, 2 in cfg.controllers)
+
+
+@functools.cache
+def _evaluator(scenario: Any, sim: Any, feedback: bool) -> Any:
+    from mjxgp.sim import make_evaluator
+
+    return make_evaluator(scenario, sim, feedback=feedback)
+
+
+def seed_programs(cfg: TrainConfig) -> Any:
+    """Programs[n_seeds, 4, L]: the hand-tuned gait and its variants, or None if n_seeds = 0."""
+    if cfg.n_seeds == 0:
+        return None
+    from mjxgp import gp
+    from mjxgp.sim.gait import seed_texts
+
+    texts = seed_texts(cfg.n_seeds)
+    inds = [gp.parse_individual(list(t), cfg.gp) for t in texts]
+    return jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *inds)
+
+
+# --------------------------------------------------------------------------------------------
+# Output folder and checkpoints
+# --------------------------------------------------------------------------------------------
+
+
+def default_out(cfg: TrainConfig) -> Path:
+    """``runs/<exp>/<UTC timestamp>``; a numeric suffix if two commands start the same second."""
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / cfg.exp / stamp
+    out, i = base, 1
+    while out.exists():
+        out, i = base.with_name(f"{stamp}-{i}"), i + 1
+    return out
+
+
+def state_digest(tree: Any) -> str:
+    """sha256 over every leaf's shape, dtype and bytes, in tree order."""
+    h = hashlib.sha256()
+    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        a = np.ascontiguousarray(np.asarray(leaf))
+        h.update(f"{jax.tree_util.keystr(path)}:{a.dtype}:{a.shape};".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _manager(folder: Path) -> Any:
+    import orbax.checkpoint as ocp
+
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=MAX_TO_KEEP, create=True, cleanup_tmp_directories=True
+    )
+    return ocp.CheckpointManager((folder / CHECKPOINT_DIR).absolute(), options=options)
+
+
+def _abstract(tree: Any) -> Any:
+    sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), tree)
+
+
+def restore_latest(
+    folder: Path, like: Any, check: Callable[[Any], None] | None = None
+) -> tuple[Any, dict[str, Any]] | None:
+    """Newest checkpoint of ``folder`` that restores and matches its digest, else None.
+
+    ``like`` is the state tree (arrays or ShapeDtypeStructs) it must match, ``check`` an extra
+    test of the restored tree that raises if it is unusable. Bad checkpoints
+    (unreadable, wrong shapes, digest mismatch) are reported and moved to ``corrupt/`` so the
+    steps can be written again.
+    """
+    import orbax.checkpoint as ocp
+
+    mngr = _manager(folder)
+    found = None
+    bad = []
+    for s in sorted(mngr.all_steps(), reverse=True):
+        try:
+            got = mngr.restore(
+                s,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(_abstract(like)), meta=ocp.args.JsonRestore()
+                ),
+            )
+            tree, meta = got["state"], dict(got["meta"])
+            digest = state_digest(tree)
+            if meta.get("digest") != digest or int(meta.get("generation", -1)) != s:
+                raise ValueError("digest or generation does not match the metadata")
+            if check is not None:
+                check(tree)
+            found = (tree, meta)
+            break
+        except Exception as e:  # any failure means this step is unusable
+            print(f"checkpoint {s}: unusable ({type(e).__name__}: {e}); trying the previous one")
+            bad.append(s)
+    mngr.close()
+    for s in bad:
+        dest = folder / "corrupt" / f"{s}-{int(time.time())}"
+        dest.parent.mkdir(exist_ok=True)
+        shutil.move(str(folder / CHECKPOINT_DIR / str(s)), dest)
+    return found
+
+
+def check_programs(tree: dict[str, Any], cfg: TrainConfig) -> None:
+    """Raise ValueError unless the checkpoint's programs are well-formed GP programs."""
+    from mjxgp import gp
+
+    for part in ("programs", "champion"):
+        p = tree[part]["programs"] if part == "champion" else tree[part]
+        ops, consts = (np.asarray(p[k]) for k in ("ops", "consts"))
+        length = ops.shape[-1]
+        gp.validate(gp.Programs(ops.reshape(-1, length), consts.reshape(-1, length)), cfg.gp)
+
+
+def _truncate_jsonl(path: Path, generation: int) -> None:
+    """Keep only the records of generations before ``generation``."""
+    if not path.exists():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["generation"] < generation:
+                keep.append(line)
+        except (json.JSONDecodeError, KeyError):
+            continue  # a line cut by a kill
+    path.write_text("".join(k + "\n" for k in keep))
+
+
+# --------------------------------------------------------------------------------------------
+# Logging
+# --------------------------------------------------------------------------------------------
+
+
+def _individual(programs: Any, r: int, c: int) -> dict[str, Any]:
+    from mjxgp import gp
+
+    ops = np.asarray(programs.ops[r, c])
+    consts = np.asarray(programs.consts[r, c])
+    infix = [gp.to_infix(gp.Programs(ops[k], consts[k])) for k in range(ops.shape[0])]
+    return {"infix": infix, "ops": ops.tolist(), "consts": consts.tolist()}
+
+
+def _fmt_time(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = int(round(s))
+    h, rem = divmod(s, 3600)
+    return f"{h}h{rem // 60:02d}m{rem % 60:02d}s" if h else f"{rem // 60}m{rem % 60:02d}s"
+
+
+class _Logs:
+    """Event files, JSON lines and the progress line of one command."""
+
+    def __init__(self, cfg: TrainConfig, folder: Path, start: int) -> None:
+        from tensorboardX import SummaryWriter
+
+        self.cfg, self.folder = cfg, folder
+        for name in ("best.jsonl", "metrics.jsonl"):
+            _truncate_jsonl(folder / name, start)
+        self.writers = {
+            (r, c): SummaryWriter(
+                str(folder / "tb" / f"run{cfg.first_run + r}_c{c}"), purge_step=start or None
+            )
+            for r in range(cfg.runs)
+            for c in cfg.controllers
+        }
+
+    def generation(self, m: Any, seconds: float, evals_per_s: float) -> None:
+        cfg = self.cfg
+        m = jax.tree.map(np.asarray, m)
+        g = int(m.generation)
+        with (
+            open(self.folder / "best.jsonl", "a") as fb,
+            open(self.folder / "metrics.jsonl", "a") as fm,
+        ):
+            for r in range(cfg.runs):
+                for ci, c in enumerate(cfg.controllers):
+                    run = cfg.first_run + r
+                    stats = {
+                        "best_fitness": float(m.best[r, ci]),
+                        "mean_fitness": float(m.mean[r, ci]),
+                        "median_fitness": float(m.median[r, ci]),
+                        "best_forward_m": float(np.mean(m.best_forward[r, ci])),
+                        "best_lateral_m": float(np.mean(m.best_lateral[r, ci])),
+                        "fall_rate": float(m.fall_rate[r, ci]),
+                        "nan_rate": float(m.nan_rate[r, ci]),
+                        "mean_program_length": float(m.mean_length[r, ci]),
+                        "evaluations_per_s": evals_per_s,
+                    }
+                    w = self.writers[(r, c)]
+                    for k, v in stats.items():
+                        w.add_scalar(k, v, g)
+                    head = {"generation": g, "run": run, "controller": c}
+                    fm.write(json.dumps({**head, **stats, "seconds": seconds}) + "\n")
+                    best = {
+                        **head,
+                        "fitness": float(m.best[r, ci]),
+                        "index": int(m.best_index[r, ci]),
+                        "forward_m": m.best_forward[r, ci].tolist(),
+                        "lateral_m": m.best_lateral[r, ci].tolist(),
+                        "fell": m.best_fell[r, ci].tolist(),
+                        **_individual(m.best_programs, r, ci),
+                    }
+                    fb.write(json.dumps(best) + "\n")
+        for w in self.writers.values():
+            w.flush()
+
+    def close(self) -> None:
+        for w in self.writers.values():
+            w.close()
+
+
+def progress_line(cfg: TrainConfig, m: Any, g: int, elapsed: float, eta: float, eps: float) -> str:
+    """``gen 3/100 | c1 best 0.41 0.38 | c2 best 0.44 0.40 | 1m02s, ETA 20m | 81 eval/s``."""
+    best = np.asarray(m.best)
+    parts = [f"gen {g + 1}/{cfg.generations}"]
+    for ci, c in enumerate(cfg.controllers):
+        parts.append(f"c{c} best " + " ".join(f"{v:.3f}" for v in best[:, ci]))
+    parts.append(f"{_fmt_time(elapsed)}, ETA {_fmt_time(eta)}")
+    parts.append(f"{eps:.0f} eval/s")
+    return " | ".join(parts)
+
+
+def write_summary(cfg: TrainConfig, folder: Path, state: Any, extra: dict[str, Any]) -> None:
+    """summary.json: per (run, controller), the best individual over all evaluated generations."""
+    ch = jax.tree.map(np.asarray, state.champion)
+    best = []
+    for r in range(cfg.runs):
+        for ci, c in enumerate(cfg.controllers):
+            best.append(
+                {
+                    "run": cfg.first_run + r,
+                    "controller": c,
+                    "fitness": float(ch.fitness[r, ci]),
+                    "generation": int(ch.generation[r, ci]),
+                    "forward_m": ch.forward[r, ci].tolist(),
+                    "lateral_m": ch.lateral[r, ci].tolist(),
+                    "fell": ch.fell[r, ci].tolist(),
+                    **_individual(ch.programs, r, ci),
+                }
+            )
+    doc = {"exp": cfg.exp, "generations": int(state.generation), "best": best, **extra}
+    tmp = folder / "summary.json.tmp"
+    tmp.write_text(json.dumps(doc, indent=1))
+    tmp.replace(folder / "summary.json")
+
+
+# --------------------------------------------------------------------------------------------
+# The command
+# --------------------------------------------------------------------------------------------
+
+
+def prepare_folder(cfg: TrainConfig) -> TrainConfig:
+    """Decide the output folder (nothing is written yet). Raises ConfigError if it is taken."""
+    if cfg.resume is not None:
+        return cfg
+    out = Path(cfg.out) if cfg.out else default_out(cfg)
+    if out.exists() and any(out.iterdir()) and not cfg.overwrite:
+        raise ConfigError(f"out: {out} exists; choose another out=, resume={out} or overwrite=true")
+    return dataclasses.replace(cfg, out=str(out))
+
+
+def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) -> Any:
+    """Evolve ``cfg`` (validated, ``out`` decided by :func:`prepare_folder`); returns the state.
+
+    A KeyboardInterrupt (Ctrl-C, SIGTERM) lets a pending checkpoint finish, then re-raises.
+    """
+    import orbax.checkpoint as ocp
+
+    from mjxgp import evolve
+
+    folder = Path(cfg.out)
+    if cfg.resume is None:
+        if folder.exists() and cfg.overwrite:
+            shutil.rmtree(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "config.json").write_text(json.dumps(C.to_dict(cfg), indent=1) + "\n")
+    else:
+        # generations / checkpoint_every may have changed on resume: keep the file current
+        stored = dataclasses.replace(cfg, resume=None)
+        (folder / "config.json").write_text(json.dumps(C.to_dict(stored), indent=1) + "\n")
+
+    evaluate_fn = make_evaluate(cfg)
+    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))
+    start, elapsed0 = 0, 0.0
+    if cfg.resume is not None:
+        got = restore_latest(
+            folder, evolve.to_tree(state), functools.partial(check_programs, cfg=cfg)
+        )
+        if got is None:
+            print(f"{folder}: no usable checkpoint; starting from generation 0")
+        else:
+            tree, meta = got
+            # via numpy: uncommitted arrays like a fresh state's, so the compiled step is reused
+            tree = jax.tree.map(lambda x: jax.numpy.asarray(np.asarray(x)), tree)
+            state = evolve.from_tree(tree, state)
+            start, elapsed0 = int(meta["generation"]), float(meta.get("elapsed_s", 0.0))
+            print(f"{folder}: resuming at generation {start}")
+
+    n_eval = cfg.runs * len(cfg.controllers) * cfg.population
+    logs = _Logs(cfg, folder, start)
+    mngr = _manager(folder)
+    t_begin = time.perf_counter()
+    times: list[float] = []
+    compile_note = ""
+    try:
+        for g in range(start, cfg.generations):
+            t0 = time.perf_counter()
+            state, metrics = evolve.jit_step(state, evaluate_fn, cfg)
+            jax.block_until_ready(state)
+            dt_s = time.perf_counter() - t0
+            times.append(dt_s)
+            eps = n_eval / dt_s
+            logs.generation(metrics, dt_s, eps)
+            elapsed = elapsed0 + time.perf_counter() - t_begin
+            per_gen = min(times[1:]) if len(times) > 1 else dt_s
+            eta = per_gen * (cfg.generations - g - 1)
+            line = progress_line(cfg, metrics, g, elapsed, eta, eps)
+            if len(times) == 1:
+                line += " (first call: includes compilation)"
+            elif len(times) == 2:
+                compile_note = f"compile ~{times[0] - times[1]:.1f} s"
+                line += f" ({compile_note})"
+            print(line, flush=True)
+            done = g + 1
+            if done % cfg.checkpoint_every == 0 or done == cfg.generations:
+                tree = jax.tree.map(np.asarray, evolve.to_tree(state))
+                meta = {
+                    "generation": done,
+                    "digest": state_digest(tree),
+                    "elapsed_s": elapsed,
+                    "time": dt.datetime.now(dt.UTC).isoformat(),
+                    "jax": jax.__version__,
+                }
+                mngr.save(
+                    done,
+                    args=ocp.args.Composite(
+                        state=ocp.args.StandardSave(tree), meta=ocp.args.JsonSave(meta)
+                    ),
+                )
+        mngr.wait_until_finished()
+        write_summary(
+            cfg,
+            folder,
+            state,
+            {"elapsed_s": elapsed0 + time.perf_counter() - t_begin, "compile": compile_note},
+        )
+    finally:
+        mngr.wait_until_finished()  # never leave a half-written checkpoint behind
+        mngr.close()
+        logs.close()
+    return state
+
+
+def _sigterm(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: Sequence[str] | None = None, *, make_evaluate: MakeEvaluate | None = None) -> int:
+    """Command-line entry point; returns the exit status (2: bad settings, 130: interrupted)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a in ("-h", "--help", "help") for a in argv):
+        print(__doc__.split("\n\n")[0])
+        print(C.format_help())
+        return 0
+    try:
+        cfg = prepare_folder(C.load_config(argv))
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"{cfg.out}: exp={cfg.exp} runs={cfg.runs} controllers={list(cfg.controllers)} "
+        f"population={cfg.population} generations={cfg.generations} seed={cfg.seed}"
+    )
+    try:
+        signal.signal(signal.SIGTERM, _sigterm)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        run(cfg, make_evaluate=make_evaluate or default_evaluator)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; continue with: python -m mjxgp.train resume={cfg.out}")
+        return 130
+    print(f"done: {Path(cfg.out) / 'summary.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
