@@ -205,3 +205,19 @@ def test_invalid_programs_do_not_raise():
     out = gp.evaluate_batch(gp.Programs(ops, consts), np.zeros(T.N_INPUTS, np.float32))
     assert out.shape == (3,)
     assert not bool(gp.is_valid(gp.Programs(ops, consts), CFG).any())
+
+
+def test_lowered_is_bit_identical(random_programs):
+    progs = random_programs
+    x = np.random.default_rng(3).normal(0.0, 3.0, (progs.ops.shape[0], T.N_INPUTS))
+    x = x.astype(np.float32)
+    stack = np.asarray(gp.evaluate_batch(progs, x, CFG))
+    low = np.asarray(gp.evaluate_lowered(gp.lower(progs), x, CFG))
+    np.testing.assert_array_equal(stack, low)
+    # broadcasting: programs [6, 1, L] against two legs [2, 11]
+    sub = gp.lower(progs[:6])
+    sub = gp.Lowered(sub.ops[:, None], sub.consts[:, None], sub.left[:, None])
+    two = np.asarray(gp.evaluate_lowered(sub, x[:2], CFG))
+    assert two.shape == (6, 2)
+    want = np.asarray(gp.evaluate_batch(progs[:6], x[None, 0], CFG))
+    np.testing.assert_array_equal(two[:, 0], want)

@@ -4,7 +4,16 @@ See mjxgp/gp/README.md for the representation, protected operators and operator 
 """
 
 from .init import init_population, ramped_half_and_half
-from .interpreter import evaluate, evaluate_batch, protected_div, protected_exp, sigmoid
+from .interpreter import (
+    Lowered,
+    evaluate,
+    evaluate_batch,
+    evaluate_lowered,
+    lower,
+    protected_div,
+    protected_exp,
+    sigmoid,
+)
 from .operators import (
     clean_fitness,
     crossover,
@@ -50,6 +59,7 @@ __all__ = [
     "TERMINALS_CLOSED_LOOP",
     "TERMINALS_OPEN_LOOP",
     "GPConfig",
+    "Lowered",
     "Programs",
     "TreeInfo",
     "clean_fitness",
@@ -58,8 +68,10 @@ __all__ = [
     "empty_programs",
     "evaluate",
     "evaluate_batch",
+    "evaluate_lowered",
     "init_population",
     "is_valid",
+    "lower",
     "mutate",
     "next_generation",
     "next_generation_jit",

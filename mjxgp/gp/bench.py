@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from .init import ramped_half_and_half
-from .interpreter import evaluate_batch
+from .interpreter import evaluate_batch, evaluate_lowered, lower
 from .tokens import N_INPUTS, N_PROGRAMS, GPConfig, Programs
 
 
@@ -20,9 +20,13 @@ def interpreter_throughput(
     unroll: int = 1,
     dispatch: str = "select",
     seed: int = 0,
+    method: str = "lowered",
 ) -> dict:
     """Time ``evaluate_batch`` on n_programs random programs of length L with one input
     vector each (the cost does not depend on the program: every token slot is executed).
+
+    method "lowered": ``lower`` once (timed apart as ``lower_s``), then ``evaluate_lowered``
+    (the physics-loop path); "stack": the stack machine ``evaluate_batch``.
 
     Returns a dict with the settings, ``compile_s`` (first call, includes tracing),
     ``median_s`` / ``min_s`` of ``repeats`` timed calls, and ``tokens_per_s`` =
@@ -33,7 +37,18 @@ def interpreter_throughput(
     pop = ramped_half_and_half(jax.random.key(seed), cfg, n_ind, True)
     progs = Programs(pop.ops.reshape(-1, L)[:n_programs], pop.consts.reshape(-1, L)[:n_programs])
     x = jax.random.normal(jax.random.key(seed + 1), (n_programs, N_INPUTS), jnp.float32)
-    f = jax.jit(lambda p, x: evaluate_batch(p, x, cfg))
+    lower_s = 0.0
+    if method == "lowered":
+        lower(progs).ops.block_until_ready()  # compile
+        t0 = time.perf_counter()
+        progs = lower(progs)
+        progs.left.block_until_ready()
+        lower_s = time.perf_counter() - t0
+        f = jax.jit(lambda p, x: evaluate_lowered(p, x, cfg))
+    elif method == "stack":
+        f = jax.jit(lambda p, x: evaluate_batch(p, x, cfg))
+    else:
+        raise ValueError(f"method must be 'lowered' or 'stack', got {method!r}")
     t0 = time.perf_counter()
     f(progs, x).block_until_ready()
     compile_s = time.perf_counter() - t0
@@ -48,6 +63,8 @@ def interpreter_throughput(
         "L": L,
         "unroll": unroll,
         "dispatch": dispatch,
+        "method": method,
+        "lower_s": lower_s,
         "backend": jax.default_backend(),
         "device": str(jax.devices()[0]),
         "compile_s": compile_s,
@@ -59,11 +76,12 @@ def interpreter_throughput(
 
 
 def compare_variants(
-    n_programs: int = 4000, L: int = 64, repeats: int = 5, unrolls: tuple[int, ...] = (1, 4, 16)
+    n_programs: int = 4000, L: int = 64, repeats: int = 5, unrolls: tuple[int, ...] = (1, 4)
 ) -> list[dict]:
-    """interpreter_throughput for dispatch in (select, switch) x the given unroll factors."""
+    """interpreter_throughput for method x dispatch (select, switch) x unroll factors."""
     return [
-        interpreter_throughput(n_programs, L, repeats, unroll=u, dispatch=d)
+        interpreter_throughput(n_programs, L, repeats, unroll=u, dispatch=d, method=m)
+        for m in ("lowered", "stack")
         for d in ("select", "switch")
         for u in unrolls
     ]

@@ -16,7 +16,10 @@ Invalid programs (stack underflow) read zeros from the empty slots; they do not 
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from functools import partial
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +45,7 @@ from .tokens import (
     GPConfig,
     Programs,
 )
+from .tree import tree_info
 
 DIV_EPS = 1e-6
 EXP_MAX = 80.0
@@ -195,3 +199,67 @@ def evaluate_batch(
     consts = jnp.broadcast_to(consts, (*lead, consts.shape[-1]))
     inputs = jnp.broadcast_to(inputs, (*lead, N_INPUTS))
     return _run(ops, consts, inputs, cfg.stack, cfg.unroll, cfg.dispatch)
+
+
+# ---- lowered (register) form: the fast path for the physics loop ----------------------------
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Lowered:
+    """Programs with each token's left-operand source precomputed (``lower``).
+
+    ops: int32[..., L], consts: float32[..., L], left: int32[..., L] where left[i] is the token
+    whose value is the left operand of a binary token i (the root of the subtree before the
+    right operand's subtree). Only meaningful for valid programs.
+    """
+
+    ops: Any
+    consts: Any
+    left: Any
+
+
+@jax.jit
+def lower(programs: Programs) -> Lowered:
+    """Precompute operand sources once per generation (O(L^2) per program, no loop), so that
+    ``evaluate_lowered`` needs no stack: each step reads its left operand by one gather from
+    the buffer of token values and writes one row. ~2x faster than the stack machine on CPU."""
+    ops = jnp.asarray(programs.ops, jnp.int32)
+    start = tree_info(ops).start
+    prev_start = jnp.concatenate([jnp.zeros_like(start[..., :1]), start[..., :-1]], axis=-1)
+    left = jnp.clip(prev_start - 1, 0, ops.shape[-1] - 1).astype(jnp.int32)
+    return Lowered(ops, jnp.asarray(programs.consts, jnp.float32), left)
+
+
+@partial(jax.jit, static_argnames=("cfg",))
+def evaluate_lowered(
+    lowered: Lowered, inputs: jax.Array, cfg: GPConfig = _DEFAULT_CFG
+) -> jax.Array:
+    """Evaluate lowered programs [..., L] on inputs [..., 11] -> float32[...] (leading axes
+    broadcast as in ``evaluate_batch``). Same semantics and bit-identical results as the stack
+    machine for valid programs; invalid programs give garbage, never an exception."""
+    inputs = jnp.asarray(inputs, jnp.float32)
+    L = lowered.ops.shape[-1]
+    lead = jnp.broadcast_shapes(lowered.ops.shape[:-1], inputs.shape[:-1])
+    ops, consts, left = (jnp.broadcast_to(v, (*lead, L)) for v in dataclasses.astuple(lowered))
+    inputs = jnp.broadcast_to(inputs, (*lead, N_INPUTS))
+    n = math.prod(lead)
+    ops, consts, left = (v.reshape(n, L) for v in (ops, consts, left))
+    tval = _terminal_values(ops, consts, inputs.reshape(n, N_INPUTS))
+    is_term = (ops > PAD) & (ops < UNARY_FIRST)
+    is_un = (ops >= UNARY_FIRST) & (ops < BINARY_FIRST)
+    is_bin = ops >= BINARY_FIRST
+    xs = tuple(v.T for v in (ops, tval, is_term, is_un, is_bin, left))
+    unary = _unary_select if cfg.dispatch == "select" else _unary_switch
+    binary = _binary_select if cfg.dispatch == "select" else _binary_switch
+    lanes = jnp.arange(n)
+
+    def step(carry, x):
+        top, values, i = carry  # values[j] = value produced by token j, [L, n]
+        op, tv, t, u, b, ls = x
+        new = jnp.where(t, tv, jnp.where(u, unary(op, top), top))
+        new = jnp.where(b, binary(op, values[ls, lanes], top), new)
+        values = jax.lax.dynamic_update_index_in_dim(values, new, i, 0)
+        return (new, values, i + 1), None
+
+    init = (jnp.zeros(n, jnp.float32), jnp.zeros((L, n), jnp.float32), jnp.int32(0))
+    (top, _, _), _ = jax.lax.scan(step, init, xs, unroll=cfg.unroll)
+    return top.reshape(lead)
