@@ -7,6 +7,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
+from .parse import validate
 from .tokens import N_PROGRAMS, GPConfig, Programs
 from .tree import random_tree
 
@@ -50,6 +51,8 @@ def init_population(
         raise ValueError(f"{s} seeds do not fit a population of {n}")
     if seeds.ops.shape[1:] != (N_PROGRAMS, cfg.length):
         raise ValueError(f"seeds must be [s, {N_PROGRAMS}, {cfg.length}], got {seeds.ops.shape}")
+    if not isinstance(seeds.ops, jax.core.Tracer):
+        validate(seeds, cfg)  # loaded/parsed seeds: fail early with a readable message
     ops = pop.ops.at[:s].set(jnp.asarray(seeds.ops, jnp.int32))
     consts = pop.consts.at[:s].set(jnp.asarray(seeds.consts, jnp.float32))
     return Programs(ops, consts)

@@ -90,11 +90,13 @@ def crossover(key: jax.Array, p1: Programs, p2: Programs, cfg: GPConfig) -> Prog
 
 
 def subtree_mutation(key: jax.Array, p: Programs, sensors: jax.Array, cfg: GPConfig) -> Programs:
-    """Replace a uniformly chosen subtree of one program ([L]) by a grow tree of depth <=
-    cfg.mutation_max_depth over the controller's terminal set. Infeasible -> p unchanged."""
-    k_pt, k_tree = jax.random.split(key)
+    """Replace a uniformly chosen subtree of one program ([L]) by a grow tree over the
+    controller's terminal set, its depth limit drawn uniformly from 1..cfg.mutation_max_depth
+    (1 = a single terminal, so mutation can also shrink). Infeasible -> p unchanged."""
+    k_pt, k_tree, k_depth = jax.random.split(key, 3)
     info = tree_info(p.ops)
-    new = random_tree(k_tree, jnp.int32(cfg.mutation_max_depth), jnp.bool_(False), sensors, cfg)
+    depth = jax.random.randint(k_depth, (), 1, cfg.mutation_max_depth + 1)
+    new = random_tree(k_tree, depth, jnp.bool_(False), sensors, cfg)
     ni = tree_info(new.ops)
     a = _pick_nodes(k_pt, info, cfg.operator_attempts, None)
     s = info.start[a]
