@@ -140,7 +140,10 @@ def test_vmap_over_runs_and_controllers():
     R = 2
     sensors = jnp.asarray([False, True])
     keys = jax.random.split(jax.random.key(0), R)
-    pops = jax.vmap(lambda k, s: gp.ramped_half_and_half(k, CFG, P, s))(keys, sensors)
+    # init is vmappable too (traced sensors), but reuse the cached unbatched compile here
+    pops = gp.stack_programs(
+        [gp.init_population(keys[r], CFG, P, bool(sensors[r])) for r in range(R)]
+    )
     fit = jax.random.normal(jax.random.key(1), (R, P))
     step = jax.jit(jax.vmap(gp.next_generation, in_axes=(0, 0, 0, None, 0)), static_argnums=3)
     new = step(keys, pops, fit, CFG, sensors)
@@ -152,3 +155,14 @@ def test_vmap_over_runs_and_controllers():
         one = gp.next_generation_jit(keys[r], pops[r], fit[r], CFG, bool(sensors[r]))
         np.testing.assert_array_equal(new.ops[r], one.ops)
         np.testing.assert_array_equal(new.consts[r], one.consts)
+
+
+def test_init_vmaps_over_controllers():
+    sensors = jnp.asarray([False, True])
+    keys = jax.random.split(jax.random.key(0), 2)
+    pops = jax.vmap(lambda k, s: gp.ramped_half_and_half(k, CFG, 8, s))(keys, sensors)
+    assert pops.ops.shape == (2, 8, 4, CFG.length)
+    gp.validate(pops, CFG)
+    assert _sensor_tokens(pops[0]) == 0
+    single = gp.ramped_half_and_half(keys[1], CFG, 8, True)
+    np.testing.assert_array_equal(pops.ops[1], single.ops)
