@@ -111,6 +111,18 @@ def test_random_programs_match_reference(random_programs):
     assert np.mean(flags) > 0.998, np.mean(flags)
 
 
+def test_overflow_flags_match_reference(random_programs):
+    """Huge inputs make products overflow: the non-finite results must be the same ones."""
+    progs = random_programs
+    x = np.random.default_rng(5).normal(size=(progs.ops.shape[0], T.N_INPUTS)) * 1e20
+    x = x.astype(np.float32)
+    got = np.asarray(gp.evaluate_batch(progs, x, CFG))
+    want = reference(progs, x)
+    close, flags = _close(got, want)
+    assert (~np.isfinite(want)).sum() > 50  # the case is really exercised
+    assert np.mean(flags) > 0.998 and np.mean(close) > 0.99
+
+
 def test_handcrafted_edge_cases():
     cases = {
         "exp(exp(exp(z)))": (None, "finite"),  # clipped exp: finite
