@@ -8,7 +8,7 @@ substeps. There is no Python loop over individuals, stages or steps.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -75,6 +75,7 @@ def make_evaluator(
     feedback: bool = True,
     record: bool = False,
     rhs: RightHandSide = gp_rhs,
+    devices: Sequence[jax.Device] | None = None,
 ) -> Callable[[Any], EvalResult]:
     """Build the jitted population evaluation for a scenario.
 
@@ -82,6 +83,10 @@ def make_evaluator(
     default `rhs`, Programs[N, 4, L]) and returns an EvalResult. `feedback=False` replaces
     every sensor input by zero (the paper's disabled-feedback test). `record=True` adds the
     trajectories; with it off, nothing is stacked over time.
+
+    The worlds are sharded over `devices` (default: every local device) along the individual
+    axis, padded to a multiple of the device count; each world's arithmetic is unchanged, so
+    results equal a single device's. The function also works inside an outer jit.
     """
     sim = sim or SimConfig()
     m = build_model(sim)
@@ -152,9 +157,25 @@ def make_evaluator(
     over_stages = jax.vmap(control_period, in_axes=(None, 0, 0, 0, None))
     over_worlds = jax.vmap(over_stages, in_axes=(0, None, None, 0, None))
 
+    devices = list(devices) if devices is not None else jax.local_devices()
+    mesh = jax.sharding.Mesh(np.array(devices), ("worlds",))
+    by_world = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("worlds"))
+
+    def shard(tree: Any) -> Any:
+        if len(devices) == 1:
+            return tree
+        return jax.lax.with_sharding_constraint(tree, by_world)
+
     @jax.jit
     def evaluate(params: Any) -> EvalResult:
-        n = jax.tree.leaves(params)[0].shape[0]
+        n_real = jax.tree.leaves(params)[0].shape[0]
+        pad = -n_real % len(devices)
+        if pad:  # repeat the last individual; its copies are dropped below
+            params = jax.tree.map(
+                lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), params
+            )
+        params = shard(params)
+        n = n_real + pad
         s = scenario.n_stages
         z0 = initial_z(cpg)
         world = _World(
@@ -167,15 +188,17 @@ def make_evaluator(
         )
 
         def body(w, k):
-            return over_worlds(params, terrains, start, w, k)
+            w, rec = over_worlds(params, terrains, start, w, k)
+            return shard(w), rec
 
-        w, rec = jax.lax.scan(body, world, jnp.arange(steps))
+        w, rec = jax.lax.scan(body, shard(world), jnp.arange(steps))
+        w = jax.tree.map(lambda a: a[:n_real], w)
         forward, lateral = w.disp[..., 0], w.disp[..., 1]
         invalid = jnp.any(w.invalid, axis=-1)
         traj = None
         if record:
             # scan stacks time first: [T, N, S, ...] -> [N, S, T, ...]
-            com, fpos, fyaw, touch, active = (jnp.moveaxis(r, 0, 2) for r in rec)
+            com, fpos, fyaw, touch, active = (jnp.moveaxis(r[:, :n_real], 0, 2) for r in rec)
             traj = Trajectory(com=com, feet=fpos, feet_yaw=fyaw, touch=touch, active=active)
         return EvalResult(
             fitness=fitness(forward, lateral, w.fell, invalid, scenario.c_fall, scenario.c_nan),
