@@ -100,7 +100,8 @@ def bernoulli(key: jax.Array, p: float, shape: tuple[int, ...] = ()) -> jax.Arra
 def random_tree(
     key: jax.Array, depth: jax.Array, full: jax.Array, sensors: jax.Array, cfg: GPConfig
 ) -> Programs:
-    """Grow one random tree (postfix, [L]) with maximum depth ``depth`` (root depth 1).
+    """Grow one random tree (postfix, [L]) with maximum depth ``depth`` (root depth 1; clipped
+    to max(cfg.init_depth_max, cfg.mutation_max_depth)).
 
     full=True: every branch reaches ``depth`` (Koza's full); else grow: each non-root node below
     the depth limit is drawn uniformly from functions + terminals; the root of a grow tree of
@@ -112,6 +113,10 @@ def random_tree(
     string of the mirrored tree, which has the same distribution.
     """
     L = cfg.length
+    # open argument slots never exceed the depth (one pending sibling per level), so the slot
+    # stack is sized by the largest depth any caller uses, not by L
+    max_d = max(cfg.init_depth_max, cfg.mutation_max_depth)
+    depth = jnp.minimum(depth, max_d)
     k_kind, k_func, k_term, k_erc = jax.random.split(key, 4)
     n_term = jnp.where(sensors, N_TERM_CLOSED, N_TERM_OPEN)
     kind = jax.random.randint(k_kind, (L,), 0, 2**24)  # function vs terminal in grow
@@ -144,7 +149,7 @@ def random_tree(
         nopen = jnp.where(active, nopen - 1 + k, 0)
         return (new_slots, nopen, t + 1), op
 
-    slots0 = jnp.zeros((L + 1,), jnp.int32).at[0].set(1)
+    slots0 = jnp.zeros((max_d + 1,), jnp.int32).at[0].set(1)
     _, prefix = jax.lax.scan(
         step, (slots0, jnp.int32(1), jnp.int32(0)), (kind, func_choice, term_choice)
     )
