@@ -38,7 +38,8 @@ from mjxgp.sim.cpg import controller_step, initial_z
 from mjxgp.sim.model import robot_index
 from mjxgp.sim.physics import build_model, initial_data
 
-PARTS = ("mjx", "c", "interpreter", "variation")
+PARTS = ("mjx", "c", "interpreter", "variation", "breakdown", "scaling")
+DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +48,9 @@ class BenchConfig:
     scenario: str = "flat"  # a name from mjxgp.sim.SCENARIOS
     horizon_s: float = 2.0  # simulated seconds per stage (0: the scenario's own duration)
     repeats: int = 3
-    parts: tuple[str, ...] = PARTS
+    parts: tuple[str, ...] = DEFAULT_PARTS
+    # scaling: per-step latency of the MJX evaluation against the number of worlds
+    scaling_populations: tuple[int, ...] = (8, 64, 512, 2048, 8192)
     c_threads: int = 0  # 0: every CPU core
     seed: int = 0
     out: str = "bench.json"
@@ -180,6 +183,63 @@ def bench_mjx(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]
     return t
 
 
+def _zero_rhs(params: Any, inputs: jax.Array) -> jax.Array:
+    """A controller that costs nothing: z stays at the initial posture."""
+    del params
+    return jnp.zeros(inputs.shape[:-1])
+
+
+def bench_breakdown(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
+    """Share of a step spent in physics against the controller (interpreter, sensors, CPG):
+    the same evaluation with a zero-cost right-hand side, and with physics stepped but the
+    interpreter run twice per period (its cost counted twice)."""
+    sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
+    full = make_evaluator(sc, cfg.sim, rhs=lambda p, x: gp_rhs(p, x, cfg.gp))
+    zero = make_evaluator(sc, cfg.sim, rhs=_zero_rhs)
+
+    def twice(p, x):
+        return gp_rhs(p, x, cfg.gp) + 1e-30 * gp_rhs(p, jnp.flip(x, -1), cfg.gp)
+
+    double = make_evaluator(sc, cfg.sim, rhs=twice)
+    out = {
+        name: timed(lambda f=f: f(programs), cfg.repeats)
+        for name, f in (("full", full), ("zero_controller", zero), ("double_interpreter", double))
+    }
+    t_full = out["full"]["median_s"]
+    out["controller_share"] = 1 - out["zero_controller"]["median_s"] / t_full
+    out["interpreter_share"] = out["double_interpreter"]["median_s"] / t_full - 1
+    return out
+
+
+def bench_scaling(cfg: BenchConfig, horizon: float) -> dict[str, Any]:
+    """Wall time per physics step against the number of worlds (one stage, GP programs)."""
+    sc = dataclasses.replace(
+        SCENARIOS[cfg.scenario], terrains=SCENARIOS[cfg.scenario].terrains[:1], duration_s=horizon
+    )
+    m = build_model(cfg.sim)
+    steps = round(horizon / m.opt.timestep)
+    rows = []
+    for n in cfg.scaling_populations:
+        progs = population(dataclasses.replace(cfg, population=n))
+        ev = make_evaluator(sc, cfg.sim, rhs=lambda p, x: gp_rhs(p, x, cfg.gp))
+        t = timed(lambda ev=ev, progs=progs: ev(progs), cfg.repeats)
+        rows.append(
+            {
+                "worlds": n,
+                "median_s": t["median_s"],
+                "compile_s": t["compile_s"],
+                "step_latency_ms": 1e3 * t["median_s"] / steps,
+                "physics_steps_per_s": n * steps / t["median_s"],
+            }
+        )
+        print(
+            f"[bench] scaling {n:>6} worlds: {rows[-1]['step_latency_ms']:.3f} ms/step, "
+            f"{rows[-1]['physics_steps_per_s']:.0f} steps/s",
+            flush=True,
+        )
+    return {"rows": rows}
+
+
 def bench_variation(cfg: BenchConfig, programs: Any) -> dict[str, Any]:
     fit = jax.random.normal(jax.random.PRNGKey(1), (cfg.population,))
     step = jax.jit(lambda k, p, f: next_generation(k, p, f, cfg.gp, False))
@@ -228,6 +288,10 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             )
         elif part == "variation":
             out["variation"] = bench_variation(cfg, programs)
+        elif part == "breakdown":
+            out["breakdown"] = bench_breakdown(cfg, programs, horizon)
+        elif part == "scaling":
+            out["scaling"] = bench_scaling(cfg, horizon)
     if "mjx" in out and "median_s" in out.get("c", {}):
         out["mjx_over_c"] = out["mjx"]["sim_seconds_per_s"] / out["c"]["sim_seconds_per_s"]
     return out
@@ -266,6 +330,20 @@ def table(res: dict[str, Any]) -> str:
             f"{'variation':<12} {r['median_s']:>10.4f} {r['compile_s']:>10.1f} "
             f"{r['individuals_per_s']:>22.0f} indiv/s"
         )
+    if "breakdown" in res:
+        r = res["breakdown"]
+        lines.append(
+            f"breakdown: full {r['full']['median_s']:.3f} s, zero-cost controller "
+            f"{r['zero_controller']['median_s']:.3f} s -> controller share "
+            f"{100 * r['controller_share']:.0f} %, interpreter share "
+            f"{100 * r['interpreter_share']:.0f} %"
+        )
+    if "scaling" in res:
+        for r in res["scaling"]["rows"]:
+            lines.append(
+                f"scaling {r['worlds']:>6} worlds: {r['step_latency_ms']:8.3f} ms/step "
+                f"{r['physics_steps_per_s']:>12.0f} steps/s"
+            )
     if "mjx_over_c" in res:
         lines.append(f"MJX / MuJoCo C throughput: {res['mjx_over_c']:.2f}x")
     return "\n".join(lines)
