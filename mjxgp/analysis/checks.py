@@ -1,0 +1,139 @@
+"""The paper's tests as pure functions of replays: Table 2, the disabled-feedback and
+full-slope tests, the converse slope, and the comparison with the best seed (section 4).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from mjxgp.analysis.replay import Replay
+from mjxgp.analysis.runs import Solution
+from mjxgp.sim import Scenario
+from mjxgp.sim.terrain import SLOPE_LENGTH, SLOPE_START_X
+
+# The full sine (down then up) ends 2 L after the slope's start: "walked the whole path" means
+# the torso got past it without falling.
+FULL_SINE_END_M = SLOPE_START_X + 2 * SLOPE_LENGTH
+
+COMPLETE_RULE = (
+    "a stage is *complete* when the robot did not fall, no v_nan was flagged, and it either "
+    "reached max_forward_m (scenarios that have one) or stayed up for the whole stage"
+)
+FULL_PATH_RULE = (
+    f"*walks the whole path*: no fall, no v_nan and forward >= {FULL_SINE_END_M:.2f} m "
+    "(the end of the full sine: slope start + 2 x slope length)"
+)
+
+CONVERSE = {"up": "down", "down": "up"}
+"""Terrain swaps of the converse-slope test (section 4.2)."""
+
+
+def completed(rp: Replay) -> np.ndarray:
+    """bool[N, S]: each stage complete by :data:`COMPLETE_RULE`."""
+    ok = ~rp.fell & ~rp.invalid[:, None]
+    if rp.scenario.max_forward_m is not None:
+        ok &= rp.forward >= rp.scenario.max_forward_m - 1e-6
+    return ok
+
+
+def walked_full_path(rp: Replay) -> np.ndarray:
+    """bool[N]: :data:`FULL_PATH_RULE` on the (single-stage) full-sine replay."""
+    return np.all(~rp.fell, axis=-1) & ~rp.invalid & (rp.forward[:, 0] >= FULL_SINE_END_M)
+
+
+def cell(forward: float, lateral: float, fell: bool) -> str:
+    """Table cell of one stage: ``fwd / lat`` in m, or ``fall``."""
+    return "fall" if fell else f"{forward:+.3f} / {lateral:+.3f}"
+
+
+def yes_no(b: bool | None) -> str:
+    return "-" if b is None else ("yes" if b else "no")
+
+
+def table2(
+    solutions: Sequence[Solution],
+    scenario: Scenario,
+    normal: Replay,
+    no_feedback: Replay | None,
+    full_slope: Replay | None,
+) -> str:
+    """Markdown Table 2: per solution the displacement on each stage (forward / lateral, m, or
+    fall), stored and replayed fitness, disabled-feedback complete (controller 2 only) and
+    full-slope walked. Replays are in ``solutions`` order."""
+    stages = [f"stage {i}: {t} (fwd / lat m)" for i, t in enumerate(scenario.terrains)]
+    head = ["solution", *stages, "f stored", "f replay", "disabled feedback", "full slope"]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    done_nf = completed(no_feedback) if no_feedback is not None else None
+    full = walked_full_path(full_slope) if full_slope is not None else None
+    for i, s in enumerate(solutions):
+        cells = [
+            cell(normal.forward[i, k], normal.lateral[i, k], normal.fell[i, k])
+            for k in range(scenario.n_stages)
+        ]
+        nf = None if done_nf is None or s.controller != 2 else bool(done_nf[i].all())
+        fs = None if full is None else bool(full[i])
+        rows.append(
+            "| "
+            + " | ".join(
+                [
+                    s.label,
+                    *cells,
+                    f"{s.fitness:.4f}",
+                    f"{normal.fitness[i]:.4f}",
+                    yes_no(nf),
+                    yes_no(fs),
+                ]
+            )
+            + " |"
+        )
+    return "\n".join(rows)
+
+
+def converse_scenario(scenario: Scenario) -> Scenario | None:
+    """The converse-slope scenario of a slope specialist (up <-> down), None if not one."""
+    if not any(t in CONVERSE for t in scenario.terrains) or "flat" in scenario.terrains:
+        return None
+    if len(scenario.terrains) != 1:
+        return None  # an up-and-down run already faces both slopes
+    return Scenario(
+        terrains=(CONVERSE[scenario.terrains[0]],),
+        duration_s=scenario.duration_s,
+        max_forward_m=scenario.max_forward_m,
+        c_fall=scenario.c_fall,
+        c_nan=scenario.c_nan,
+    )
+
+
+def displacement_rows(solutions: Sequence[Solution], rp: Replay) -> str:
+    """Markdown rows: label, per stage ``fwd / lat`` or fall, fitness, complete."""
+    done = completed(rp)
+    head = ["solution", *(f"{t} (fwd / lat m)" for t in rp.scenario.terrains), "f", "complete"]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for i, s in enumerate(solutions):
+        cells = [
+            cell(rp.forward[i, k], rp.lateral[i, k], rp.fell[i, k])
+            for k in range(rp.scenario.n_stages)
+        ]
+        rows.append(
+            f"| {s.label} | "
+            + " | ".join(cells)
+            + f" | {rp.fitness[i]:.4f} | {yes_no(bool(done[i].all()))} |"
+        )
+    return "\n".join(rows)
+
+
+def improvement_over_seed(
+    best_forward: float, best_lateral: float, seed_forward: float, seed_lateral: float
+) -> tuple[float, float]:
+    """Percent improvement (forward, lateral) of a solution over the best seed, as in the
+    paper's 360% / 43%: forward (fwd - fwd_seed) / |fwd_seed|, lateral (|lat_seed| - |lat|) /
+    |lat_seed| (less drift is better); NaN where the seed's value is 0."""
+
+    def pct(num: float, den: float) -> float:
+        return float("nan") if den == 0 else 100.0 * num / den
+
+    fwd = pct(best_forward - seed_forward, abs(seed_forward))
+    lat = pct(abs(seed_lateral) - abs(best_lateral), abs(seed_lateral))
+    return fwd, lat

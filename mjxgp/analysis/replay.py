@@ -1,0 +1,222 @@
+"""Replaying individuals: batched in MJX (one evaluator call for all of them) and in MuJoCo C.
+
+Evaluators are cached by (scenario, sim, gp) and the batch is padded to a power of two, so
+replays of different numbers of individuals share one compiled function (a compile is ~30 s
+on a small CPU). The disabled-feedback test is a per-individual switch inside that function
+rather than a second evaluator (``make_evaluator(feedback=False)``): sensors reach the
+controller only through the program inputs (:func:`mjxgp.sim.cpg.program_inputs`), so zeroing
+the sensor inputs there is the same test, and normal and ablated individuals share one call.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import numpy as np
+
+from mjxgp import gp
+from mjxgp.analysis.runs import Solution
+from mjxgp.gp import GPConfig
+from mjxgp.gp.tokens import N_OPEN_LOOP_INPUTS
+from mjxgp.sim import Scenario, SimConfig, gp_rhs, make_evaluator
+
+MIN_BATCH = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class Replay:
+    """MJX replay of N individuals on the S stages of a scenario (numpy, metres).
+
+    fitness f[N]; forward, lateral f[N, S]; fell bool[N, S]; invalid bool[N];
+    com f[N, S, T, 3]; feet f[N, S, T, 2, 3]; feet_yaw f[N, S, T, 2] (rad);
+    touch, bool[N, S, T, 2]; active bool[N, S, T]. T = control periods (``sim.cpg.control_dt``).
+    """
+
+    scenario: Scenario
+    feedback: np.ndarray  # bool[N]: sensor inputs on (False: the disabled-feedback test)
+    fitness: np.ndarray
+    forward: np.ndarray
+    lateral: np.ndarray
+    fell: np.ndarray
+    invalid: np.ndarray
+    com: np.ndarray
+    feet: np.ndarray
+    feet_yaw: np.ndarray
+    touch: np.ndarray
+    active: np.ndarray
+
+
+def with_duration(scenario: Scenario, replay_s: float | None) -> Scenario:
+    """``scenario`` with every stage shortened to ``replay_s`` s (None: unchanged)."""
+    if replay_s is None:
+        return scenario
+    return dataclasses.replace(scenario, duration_s=min(float(replay_s), scenario.duration_s))
+
+
+def stack(programs: Sequence[gp.Programs]) -> gp.Programs:
+    """Programs[4, L] each -> Programs[N, 4, L] (numpy)."""
+    return gp.Programs(
+        np.stack([np.asarray(p.ops) for p in programs]),
+        np.stack([np.asarray(p.consts) for p in programs]),
+    )
+
+
+def padded_size(n: int) -> int:
+    """Batch size actually evaluated: the next power of two, at least MIN_BATCH."""
+    return max(MIN_BATCH, 1 << max(0, n - 1).bit_length())
+
+
+def take(rp: Replay, idx: Sequence[int]) -> Replay:
+    """The individuals ``idx`` of a replay."""
+    sel = list(idx)
+    arrays = {
+        f.name: getattr(rp, f.name)[sel]
+        for f in dataclasses.fields(rp)
+        if isinstance(getattr(rp, f.name), np.ndarray)
+    }
+    return dataclasses.replace(rp, **arrays)
+
+
+def expand(rp: Replay, idx: Sequence[int], n: int) -> Replay:
+    """A replay of the subset ``idx`` laid out over all ``n`` solutions (others: NaN / False)."""
+
+    def put(x: np.ndarray) -> np.ndarray:
+        fill = np.nan if np.issubdtype(x.dtype, np.floating) else False
+        full = np.full((n, *x.shape[1:]), fill, x.dtype)
+        full[list(idx)] = x
+        return full
+
+    arrays = {
+        f.name: put(getattr(rp, f.name))
+        for f in dataclasses.fields(rp)
+        if isinstance(getattr(rp, f.name), np.ndarray)
+    }
+    return dataclasses.replace(rp, **arrays)
+
+
+def switched_rhs(params: tuple[gp.Programs, jax.Array], inputs: jax.Array, cfg: GPConfig):
+    """:func:`mjxgp.sim.gp_rhs` of ``params = (Programs[4, L], feedback bool[])``; with feedback
+    off the sensor inputs (all but phi, phidot, z) are 0. inputs f32[2, 4, 11] -> f32[2, 4]."""
+    programs, feedback = params
+    keep = (jax.numpy.arange(inputs.shape[-1]) < N_OPEN_LOOP_INPUTS) | feedback
+    return gp_rhs(programs, jax.numpy.where(keep, inputs, 0.0), cfg)
+
+
+@functools.cache
+def evaluator(scenario: Scenario, sim: SimConfig, gp_cfg: GPConfig) -> Any:
+    """The jitted MJX evaluator of ``(Programs[N, 4, L], feedback bool[N])`` with trajectories
+    recorded (cached: built once per key)."""
+    rhs = functools.partial(switched_rhs, cfg=gp_cfg)
+    return make_evaluator(scenario, sim, feedback=True, record=True, rhs=rhs)
+
+
+def replay_mjx(
+    programs: Sequence[gp.Programs],
+    scenario: Scenario,
+    sim: SimConfig,
+    gp_cfg: GPConfig,
+    *,
+    feedback: bool | Sequence[bool] = True,
+) -> Replay:
+    """Replay individuals (each Programs[4, L]) in ONE batched MJX call with record=True.
+
+    feedback: one flag for all, or one per individual (False: sensor inputs set to 0).
+    """
+    n = len(programs)
+    if n == 0:
+        raise ValueError("nothing to replay")
+    fb = np.broadcast_to(np.asarray(feedback, bool), (n,)).copy()
+    batch = (stack(programs), fb)
+    pad = padded_size(n) - n
+    if pad:  # copies of the first individual, dropped below
+        batch = jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[:1], pad, 0)]), batch)
+    res = evaluator(scenario, sim, gp_cfg)(batch)
+    res = jax.tree.map(lambda x: np.asarray(x)[:n], res)
+    tr = res.trajectory
+    return Replay(
+        scenario=scenario,
+        feedback=fb,
+        fitness=res.fitness,
+        forward=res.forward,
+        lateral=res.lateral,
+        fell=res.fell,
+        invalid=res.invalid,
+        com=tr.com,
+        feet=tr.feet,
+        feet_yaw=tr.feet_yaw,
+        touch=tr.touch,
+        active=tr.active,
+    )
+
+
+def replay_solutions(
+    solutions: Sequence[Solution],
+    scenario: Scenario,
+    sim: SimConfig,
+    gp_cfg: GPConfig,
+    *,
+    feedback: bool | Sequence[bool] = True,
+) -> Replay:
+    """:func:`replay_mjx` of solutions, in the given order."""
+    return replay_mjx([s.programs for s in solutions], scenario, sim, gp_cfg, feedback=feedback)
+
+
+@functools.cache
+def _rhs(gp_cfg: GPConfig) -> Any:
+    # one object per config, so the reference path's jitted controller compiles once
+    return functools.partial(gp_rhs, cfg=gp_cfg)
+
+
+@dataclasses.dataclass(frozen=True)
+class Reference:
+    """MuJoCo C replay of one individual on each stage (lists over stages)."""
+
+    forward: np.ndarray  # f[S] m
+    lateral: np.ndarray  # f[S] m
+    fell: np.ndarray  # bool[S]
+    invalid: bool
+    com: tuple[np.ndarray, ...]  # S x f[T, 3]
+    feet: tuple[np.ndarray, ...]  # S x f[T, 2, 3]
+    touch: tuple[np.ndarray, ...]  # S x bool[T, 2]
+    active: tuple[np.ndarray, ...]  # S x bool[T]
+
+
+def replay_reference(
+    programs: gp.Programs,
+    scenario: Scenario,
+    sim: SimConfig,
+    gp_cfg: GPConfig,
+    *,
+    feedback: bool = True,
+) -> Reference:
+    """Replay one individual Programs[4, L] on every stage of ``scenario`` in MuJoCo C."""
+    from mjxgp.sim.reference import simulate_stage
+
+    params = jax.tree.map(jax.numpy.asarray, programs)
+    stages = [
+        simulate_stage(_rhs(gp_cfg), params, scenario, s, sim, feedback=feedback)
+        for s in range(scenario.n_stages)
+    ]
+    return Reference(
+        forward=np.array([r.forward for r in stages]),
+        lateral=np.array([r.lateral for r in stages]),
+        fell=np.array([r.fell for r in stages]),
+        invalid=any(r.invalid for r in stages),
+        com=tuple(r.com for r in stages),
+        feet=tuple(r.feet for r in stages),
+        touch=tuple(r.touch for r in stages),
+        active=tuple(r.active for r in stages),
+    )
+
+
+def agreement(mjx_replay: Replay, i: int, ref: Reference) -> dict[str, np.ndarray]:
+    """Per stage: MJX minus MuJoCo C forward and lateral displacement (m), and fall match."""
+    return {
+        "d_forward": mjx_replay.forward[i] - ref.forward,
+        "d_lateral": mjx_replay.lateral[i] - ref.lateral,
+        "same_fall": mjx_replay.fell[i] == ref.fell,
+    }

@@ -1,0 +1,293 @@
+"""``python -m mjxgp.report <run folder> [checkpoint=<g>] [replay_s=<s>] [out=<dir>]
+[reference=true|false]``: the paper's figures and tables for one run, as report.md + PNGs.
+
+Writes ``<run folder>/report/`` (or ``out=``). Every replay stacks all its individuals into one
+batched MJX call per scenario. ``replay_s`` shortens every replayed stage (tests, quick looks);
+stored fitnesses are only comparable with replays of the run's own duration.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mjxgp.analysis import checks, figures, replay
+from mjxgp.analysis.replay import Replay
+from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
+from mjxgp.sim import SCENARIOS
+
+
+def best_of(solutions: Sequence[Solution], fitness: np.ndarray, controller: int) -> int | None:
+    """Index of the fittest solution of ``controller`` (by ``fitness`` f[N]), None if none."""
+    idx = [i for i, s in enumerate(solutions) if s.controller == controller]
+    return max(idx, key=lambda i: fitness[i]) if idx else None
+
+
+def _traj(rp: Replay, i: int, title: str) -> figures.Figure:
+    s = rp.scenario.n_stages
+    return figures.trajectory_figure(
+        title,
+        rp.scenario.terrains,
+        [rp.com[i, k] for k in range(s)],
+        [rp.feet[i, k] for k in range(s)],
+        [rp.feet_yaw[i, k] for k in range(s)],
+        [rp.touch[i, k] for k in range(s)],
+        [rp.active[i, k] for k in range(s)],
+    )
+
+
+def video_note() -> str:
+    """Why there is no video (the report works without one)."""
+    backend = os.environ.get("MUJOCO_GL", "")
+    gl = f"MUJOCO_GL={backend}" if backend else "no OpenGL backend selected (MUJOCO_GL unset)"
+    return (
+        f"Video: skipped ({gl}; also, neither mjxgp.sim Trajectory nor StageResult records "
+        "joint positions, which an offscreen render of a replay needs)."
+    )
+
+
+def build_report(
+    folder: str | Path,
+    checkpoint: int | None = None,
+    replay_s: float | None = None,
+    out: str | Path | None = None,
+    reference: bool = True,
+) -> Path:
+    """Replay the run's best individuals and write report.md and its figures; returns its path."""
+    t0 = time.perf_counter()
+    run: Run = load_run(folder, checkpoint)
+    cfg = run.cfg
+    out = Path(out) if out is not None else Path(folder) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = replay.with_duration(cfg.scenario, replay_s)
+    sols = list(run.solutions)
+    seeds = list(seed_solutions(cfg))
+    md: list[str] = [f"# Report: {cfg.exp} ({Path(folder).name})", ""]
+    md += [
+        f"Run folder `{folder}`, generation {run.generation} of {cfg.generations}; "
+        f"{cfg.runs} run(s) x controllers {list(cfg.controllers)}, population {cfg.population}.",
+        f"Scenario: terrains {list(cfg.scenario.terrains)}, {cfg.scenario.duration_s:g} s per "
+        f"stage, max_forward_m {cfg.scenario.max_forward_m}, c_fall {cfg.scenario.c_fall}.",
+        f"Replays: {scenario.duration_s:g} s per stage"
+        + (" (shortened by replay_s)" if scenario != cfg.scenario else "")
+        + "; forward = +x, lateral = +y (left), metres (the paper's Delta_z and Delta_x).",
+        "",
+        "## Best individuals",
+        "",
+        best_table(tuple(sols)),
+    ]
+
+    # --- one batched call: the best of every (run, controller), the seeds, and the
+    # controller-2 solutions again with their sensor inputs off (the disabled-feedback test)
+    everyone = sols + seeds
+    c2 = [i for i, s in enumerate(sols) if s.controller == 2]
+    flags = [True] * len(everyone) + [False] * len(c2)
+    both = replay.replay_solutions(
+        everyone + [sols[i] for i in c2], scenario, cfg.sim, cfg.gp, feedback=flags
+    )
+    normal = replay.take(both, range(len(everyone)))
+    no_fb = None
+    if c2:
+        no_fb = replay.expand(replay.take(both, range(len(everyone), len(flags))), c2, len(sols))
+    n = len(sols)
+    top = max(range(n), key=lambda i: normal.fitness[i])
+    stored = np.array([s.fitness for s in sols])
+    md += ["## Replay in MJX", ""]
+    if scenario == cfg.scenario:
+        err = float(np.max(np.abs(normal.fitness[:n] - stored)))
+        md.append(f"Largest |replayed - stored fitness| over the best individuals: {err:.2e}.")
+    else:
+        md.append("Replay duration differs from the run's: stored fitnesses are not comparable.")
+    md += ["", checks.displacement_rows(everyone, normal), ""]
+
+    fig = figures.displacement_figure(
+        f"{cfg.exp}", scenario.terrains, everyone, normal.forward, normal.lateral, top
+    )
+    figures.save(fig, out / "displacement.png")
+    md += [
+        "## Figures",
+        "",
+        "Displacements of the seeds and of the best of each run (Fig. 3 / 7):",
+        "",
+        "![displacement](displacement.png)",
+        "",
+    ]
+    if run.metrics:
+        figures.save(
+            figures.fitness_figure(run.metrics, f"{cfg.exp}: best fitness per generation"),
+            out / "fitness.png",
+        )
+        md += ["Best fitness per generation (Fig. 4):", "", "![fitness](fitness.png)", ""]
+    else:
+        md += ["No metrics.jsonl: no fitness-per-generation figure.", ""]
+    for c in cfg.controllers:
+        i = best_of(sols, normal.fitness, c)
+        if i is None:
+            continue
+        name = f"trajectory_c{c}.png"
+        figures.save(_traj(normal, i, f"{sols[i].label} (MJX)"), out / name)
+        md += [
+            f"CoM (red) over the footprints at touch-down (blue) of the best controller {c}, "
+            f"{sols[i].label} (Fig. 5 / 8 / 9):",
+            "",
+            f"![trajectory c{c}]({name})",
+            "",
+        ]
+
+    # --- Table 2: disabled feedback and full slope
+    full_sc = replay.with_duration(SCENARIOS["full_sine"], replay_s)
+    full = replay.replay_solutions(sols, full_sc, cfg.sim, cfg.gp)
+    md += [
+        "## Table 2",
+        "",
+        f"Per stage forward / lateral displacement (m) or fall. Disabled feedback: controller-2 "
+        f"solutions replayed with every sensor input set to 0; yes = every stage complete, where "
+        f"{checks.COMPLETE_RULE}. Full slope: scenario full_sine ({full_sc.duration_s:g} s); "
+        f"yes = {checks.FULL_PATH_RULE}.",
+        "",
+        checks.table2(sols, scenario, normal, no_fb, full),
+        "",
+    ]
+    f2 = best_of(sols, normal.fitness, 2 if 2 in cfg.controllers else cfg.controllers[0])
+    fig = _traj(full, f2, f"{sols[f2].label} on the full slope (MJX)")
+    figures.save(fig, out / "full_slope.png")
+    md += [
+        f"Full-slope trajectory of {sols[f2].label} (Fig. 10):",
+        "",
+        "![full slope](full_slope.png)",
+        "",
+    ]
+
+    # --- slope specialists: converse slope, lower slopes
+    md += ["## Converse and lower slopes", ""]
+    conv = checks.converse_scenario(cfg.scenario)
+    if conv is not None:
+        conv = replay.with_duration(conv, replay_s)
+        rc = replay.replay_solutions(sols, conv, cfg.sim, cfg.gp)
+        md += [
+            f"Evolved on {cfg.scenario.terrains[0]}, replayed on {conv.terrains[0]} "
+            f"(section 4.2; the paper's solutions all fell):",
+            "",
+            checks.displacement_rows(sols, rc),
+            "",
+        ]
+    else:
+        md.append("Converse slope: not applicable (not a single-slope run).")
+    md += [
+        "",
+        "Lower slopes: not tested. mjxgp.sim.terrain has one fixed slope (SLOPE_HEIGHT = "
+        "5.5 cm, 9.8 degrees) and no lower-slope terrain; the test needs a terrain parameter "
+        "for the slope height.",
+        "",
+    ]
+
+    # --- flat ground: comparison with the best seed (the paper's 360% / 43%)
+    if cfg.scenario.terrains == ("flat",):
+        seed_idx = range(n, len(everyone))
+        bs = max(seed_idx, key=lambda i: normal.fitness[i])
+        fwd, lat = checks.improvement_over_seed(
+            normal.forward[top, 0],
+            normal.lateral[top, 0],
+            normal.forward[bs, 0],
+            normal.lateral[bs, 0],
+        )
+        md += [
+            "## Best solution vs best seed (flat ground)",
+            "",
+            f"Best solution {sols[top].label}: forward {normal.forward[top, 0]:+.3f} m, lateral "
+            f"{normal.lateral[top, 0]:+.3f} m. Best seed {everyone[bs].label}: forward "
+            f"{normal.forward[bs, 0]:+.3f} m, lateral {normal.lateral[bs, 0]:+.3f} m.",
+            f"Improvement: forward {fwd:+.0f}%, lateral drift {lat:+.0f}% (paper: 360% and 43%).",
+            "",
+        ]
+
+    # --- MuJoCo C reference
+    md += ["## MJX vs MuJoCo C", ""]
+    if reference:
+        head = "solution | stage | MJX fwd / lat (m) | C fwd / lat (m) | d fwd | d lat | same fall"
+        rows = [f"| {head} |", "|---|---|---|---|---|---|---|"]
+        for c in cfg.controllers:
+            i = best_of(sols, normal.fitness, c)
+            if i is None:
+                continue
+            ref = replay.replay_reference(sols[i].programs, scenario, cfg.sim, cfg.gp)
+            ag = replay.agreement(normal, i, ref)
+            for k, t in enumerate(scenario.terrains):
+                mjx_cell = checks.cell(
+                    normal.forward[i, k], normal.lateral[i, k], normal.fell[i, k]
+                )
+                rows.append(
+                    f"| {sols[i].label} | {t} | {mjx_cell} | "
+                    f"{checks.cell(ref.forward[k], ref.lateral[k], ref.fell[k])} | "
+                    f"{ag['d_forward'][k]:+.4f} | {ag['d_lateral'][k]:+.4f} | "
+                    f"{checks.yes_no(bool(ag['same_fall'][k]))} |"
+                )
+            if i == top:
+                name = "trajectory_reference.png"
+                fig = figures.trajectory_figure(
+                    f"{sols[i].label} (MuJoCo C)",
+                    scenario.terrains,
+                    ref.com,
+                    ref.feet,
+                    [None] * scenario.n_stages,
+                    ref.touch,
+                    ref.active,
+                )
+                figures.save(fig, out / name)
+        md += rows + [
+            "",
+            "Best solution in MuJoCo C (feet drawn unrotated: StageResult has no foot yaw):",
+            "",
+            "![reference](trajectory_reference.png)",
+            "",
+        ]
+    else:
+        md.append("Skipped (reference=false).")
+    md += [
+        "",
+        "## Video",
+        "",
+        video_note(),
+        "",
+        f"Report built in {time.perf_counter() - t0:.0f} s.",
+    ]
+    path = out / "report.md"
+    path.write_text("\n".join(md) + "\n")
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the exit status (2: bad arguments)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(__doc__)
+        return 0 if argv else 2
+    folder, opts = argv[0], {}
+    for a in argv[1:]:
+        k, sep, v = a.partition("=")
+        if not sep or k not in ("checkpoint", "replay_s", "out", "reference"):
+            print(f"error: expected checkpoint=, replay_s=, out= or reference=, got {a!r}")
+            return 2
+        opts[k] = v
+    try:
+        path = build_report(
+            folder,
+            checkpoint=int(opts["checkpoint"]) if "checkpoint" in opts else None,
+            replay_s=float(opts["replay_s"]) if "replay_s" in opts else None,
+            out=opts.get("out"),
+            reference=opts.get("reference", "true").lower() in ("1", "true", "yes", "on"),
+        )
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
