@@ -33,11 +33,16 @@ class SimConfig:
     timestep: float | None = None
     iterations: int | None = None
     ls_iterations: int | None = None
+    # lax.scan unroll of the physics substeps within a control period (a speed lever: fewer,
+    # larger kernels on a GPU, longer compiles); results are unchanged
+    substep_unroll: int = 1
     fall_height: float = 0.2  # m; standing crouched the torso origin is at about 0.33 m
     fall_tilt_deg: float = 50.0
 
     def __post_init__(self) -> None:
         dt = self.timestep
+        if self.substep_unroll < 1:
+            raise ValueError(f"sim.substep_unroll must be >= 1, got {self.substep_unroll}")
         if dt is not None and not dt > 0:
             raise ValueError(f"sim.timestep must be positive, got {dt}")
         ratio = self.cpg.control_dt / (dt if dt is not None else default_model().opt.timestep)

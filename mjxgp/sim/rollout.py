@@ -123,7 +123,13 @@ def make_evaluator(
         sensors = sensors if feedback else jnp.zeros_like(sensors)
         z, q, bad = controller_step(rhs, params, w.z, t, sensors, leg_range, cpg)
         d = d.replace(ctrl=d.ctrl.at[leg_ctrl].set(q.ravel()))
-        d, _ = jax.lax.scan(lambda dd, _: (physics_step(dd, terrain), None), d, None, n_sub)
+        d, _ = jax.lax.scan(
+            lambda dd, _: (physics_step(dd, terrain), None),
+            d,
+            None,
+            n_sub,
+            unroll=sim.substep_unroll,
+        )
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
         # a world whose physics blew up restarts from its start state, so no NaN spreads
         d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, d0)
