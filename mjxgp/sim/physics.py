@@ -6,6 +6,7 @@ checked against MuJoCo C at accurate settings (tests/test_sim_reference.py, BENC
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -59,7 +60,7 @@ class SimConfig:
 
 def build_model(sim: SimConfig) -> mujoco.MjModel:
     """A copy of the robot model with SimConfig's overrides applied."""
-    m = copy_model(default_model())
+    m = copy.copy(default_model())  # MjModel's copy is a deep copy
     if sim.timestep is not None:
         m.opt.timestep = sim.timestep
     if sim.iterations is not None:
@@ -67,10 +68,6 @@ def build_model(sim: SimConfig) -> mujoco.MjModel:
     if sim.ls_iterations is not None:
         m.opt.ls_iterations = sim.ls_iterations
     return m
-
-
-def copy_model(m: mujoco.MjModel) -> mujoco.MjModel:
-    return m.__copy__()
 
 
 _contact_planes = jax.jit(contact_planes)
