@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from .parse import validate
 from .tokens import N_PROGRAMS, GPConfig, Programs
-from .tree import random_tree
+from .tree import random_tree_from_bits, tree_bits
 
 
 @partial(jax.jit, static_argnames=("cfg", "n"))
@@ -25,10 +25,10 @@ def ramped_half_and_half(key: jax.Array, cfg: GPConfig, n: int, sensors: jax.Arr
     j = jnp.arange(N_PROGRAMS)[None, :]
     depth = cfg.init_depth_min + ((i // 2) + j) % n_depths
     full = jnp.broadcast_to(i % 2 == 0, depth.shape)
-    keys = jax.random.split(key, (n, N_PROGRAMS))
-    build = partial(random_tree, cfg=cfg)
+    bits = jax.random.bits(key, (n, N_PROGRAMS, *tree_bits(cfg)), jnp.uint32)  # one draw
+    build = partial(random_tree_from_bits, cfg=cfg)
     build = jax.vmap(jax.vmap(build, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))
-    return build(keys, depth, full, jnp.asarray(sensors, bool))
+    return build(bits, depth, full, jnp.asarray(sensors, bool))
 
 
 def init_population(

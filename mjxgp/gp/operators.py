@@ -1,21 +1,30 @@
 """Selection and variation on postfix arrays, and one generation's variation step.
 
-All operators are pure, jittable and vmappable; randomness comes only from integer draws
-(threefry bits compared against integer thresholds) so the same key gives bit-identical results
-on CPU and GPU. Every operator enforces max_depth and L: it tries ``cfg.operator_attempts``
-random points at once and takes the first feasible one; if none is feasible the offspring is the
-(first) parent unchanged.
+All operators are pure, jittable and vmappable; randomness comes only from integer arithmetic
+on threefry words (drawn with one jax.random.bits call per function, which keeps compile time
+down), so the same key gives bit-identical results on CPU and GPU. Every operator enforces
+max_depth and L: it tries ``cfg.operator_attempts`` random points at once and takes the first
+feasible one; if none is feasible the offspring is the (first) parent unchanged.
 """
 
 from __future__ import annotations
 
+import math
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 
 from .tokens import ERC, N_PROGRAMS, PAD, GPConfig, Programs
-from .tree import TreeInfo, bernoulli, exact_uniform, random_tree, tree_info
+from .tree import (
+    TreeInfo,
+    bits_bernoulli,
+    bits_grid_uniform,
+    bits_int,
+    random_tree_from_bits,
+    tree_bits,
+    tree_info,
+)
 
 
 def clean_fitness(fitness: jax.Array) -> jax.Array:
@@ -23,31 +32,34 @@ def clean_fitness(fitness: jax.Array) -> jax.Array:
     return jnp.where(jnp.isfinite(fitness), fitness, -jnp.inf)
 
 
+@partial(jax.jit, static_argnames=("n", "size"))
 def tournament_select(key: jax.Array, fitness: jax.Array, n: int, size: int) -> jax.Array:
     """n tournament winners (indices int32[n]) among fitness [P]; higher is better,
     non-finite is worst; ties go to the first drawn contestant. Contestants are drawn with
     replacement."""
+    return _tournament(jax.random.bits(key, (n, size), jnp.uint32), fitness)
+
+
+def _tournament(bits: jax.Array, fitness: jax.Array) -> jax.Array:
+    """Winners from uint32 words [n, size] (one word per contestant)."""
     fit = clean_fitness(fitness)
-    contestants = jax.random.randint(key, (n, size), 0, fitness.shape[0])
+    contestants = bits_int(bits, fitness.shape[0])
     best = jnp.argmax(fit[contestants], axis=-1)
     return jnp.take_along_axis(contestants, best[:, None], axis=-1)[:, 0]
 
 
-def _pick_nodes(key: jax.Array, info: TreeInfo, k: int, p_internal: float | None) -> jax.Array:
-    """k random node indices of one program. p_internal=None: uniform over nodes; else a
-    function node with probability p_internal (when the tree has one), else a leaf."""
-    k_type, k_idx = jax.random.split(key)
-    n = jnp.maximum(info.length, 1)
-    r = jax.random.randint(k_idx, (k,), 0, 2**24)
+def _pick_nodes(bits: jax.Array, info: TreeInfo, p_internal: float | None) -> jax.Array:
+    """k random node indices of one program from uint32 words [2, k]. p_internal=None:
+    uniform over nodes; else a function node with probability p_internal (when the tree has
+    one), else a leaf."""
     if p_internal is None:
-        return r % n
+        return bits_int(bits[1], info.length)
     internal = info.in_prog & (info.arity > 0)
     leaf = info.in_prog & (info.arity == 0)
     n_int, n_leaf = jnp.sum(internal), jnp.sum(leaf)
-    want_int = bernoulli(k_type, p_internal, (k,)) & (n_int > 0) | (n_leaf == 0)
+    want_int = (bits_bernoulli(bits[0], p_internal) & (n_int > 0)) | (n_leaf == 0)
     cls = jnp.where(want_int[:, None], internal[None, :], leaf[None, :])  # [k, L]
-    count = jnp.where(want_int, n_int, n_leaf)
-    rank = r % jnp.maximum(count, 1)
+    rank = bits_int(bits[1], jnp.where(want_int, n_int, n_leaf))
     # index of the rank-th True in cls
     return jnp.argmax(jnp.cumsum(cls, axis=-1) > rank[:, None], axis=-1)
 
@@ -76,10 +88,18 @@ def crossover(key: jax.Array, p1: Programs, p2: Programs, cfg: GPConfig) -> Prog
     """Subtree crossover of two single programs ([L] each): a subtree of p1 (90/10
     function/leaf bias) is replaced by a subtree of p2. One child. Infeasible (depth or length
     over the limits) after cfg.operator_attempts point pairs -> p1 unchanged."""
-    k1, k2 = jax.random.split(key)
+    bits = jax.random.bits(key, _crossover_bits(cfg), jnp.uint32)
+    return _crossover(bits, p1, p2, cfg)
+
+
+def _crossover_bits(cfg: GPConfig) -> tuple[int, ...]:
+    return (4, cfg.operator_attempts)
+
+
+def _crossover(bits: jax.Array, p1: Programs, p2: Programs, cfg: GPConfig) -> Programs:
     i1, i2 = tree_info(p1.ops), tree_info(p2.ops)
-    a = _pick_nodes(k1, i1, cfg.operator_attempts, cfg.p_internal)
-    b = _pick_nodes(k2, i2, cfg.operator_attempts, cfg.p_internal)
+    a = _pick_nodes(bits[0:2], i1, cfg.p_internal)
+    b = _pick_nodes(bits[2:4], i2, cfg.p_internal)
     s1, s2 = i1.start[a], i2.start[b]
     new_n = i1.length - (a - s1 + 1) + (b - s2 + 1)
     # the rest of p1 is already within max_depth; only the inserted branch can exceed it
@@ -93,12 +113,23 @@ def subtree_mutation(key: jax.Array, p: Programs, sensors: jax.Array, cfg: GPCon
     """Replace a uniformly chosen subtree of one program ([L]) by a grow tree over the
     controller's terminal set, its depth limit drawn uniformly from 1..cfg.mutation_max_depth
     (1 = a single terminal, so mutation can also shrink). Infeasible -> p unchanged."""
-    k_pt, k_tree, k_depth = jax.random.split(key, 3)
+    bits = jax.random.bits(key, _mutation_bits(cfg), jnp.uint32)
+    return _subtree_mutation(bits, p, sensors, cfg)
+
+
+def _mutation_bits(cfg: GPConfig) -> tuple[int, ...]:
+    # rows 0-1: points (first k words), row 2 word 0: depth, rows 3-6: the new tree
+    return (3 + tree_bits(cfg)[0], max(cfg.length, cfg.operator_attempts))
+
+
+def _subtree_mutation(bits: jax.Array, p: Programs, sensors: jax.Array, cfg: GPConfig):
+    k = cfg.operator_attempts
     info = tree_info(p.ops)
-    depth = jax.random.randint(k_depth, (), 1, cfg.mutation_max_depth + 1)
-    new = random_tree(k_tree, depth, jnp.bool_(False), sensors, cfg)
+    depth = 1 + bits_int(bits[2, 0], cfg.mutation_max_depth)
+    tree = bits[3:, : cfg.length]
+    new = random_tree_from_bits(tree, depth, jnp.bool_(False), sensors, cfg)
     ni = tree_info(new.ops)
-    a = _pick_nodes(k_pt, info, cfg.operator_attempts, None)
+    a = _pick_nodes(bits[0:2, :k], info, None)
     s = info.start[a]
     new_n = info.length - (a - s + 1) + ni.length
     feasible = (new_n <= cfg.length) & (info.depth[a] - 1 + ni.tree_depth <= cfg.max_depth)
@@ -109,8 +140,12 @@ def subtree_mutation(key: jax.Array, p: Programs, sensors: jax.Array, cfg: GPCon
 
 def point_mutation(key: jax.Array, p: Programs, cfg: GPConfig) -> Programs:
     """Perturb every ERC of a program ([..., L]) by uniform(-w, w), clipped to the ERC range."""
+    return _point_mutation(jax.random.bits(key, p.consts.shape, jnp.uint32), p, cfg)
+
+
+def _point_mutation(bits: jax.Array, p: Programs, cfg: GPConfig) -> Programs:
     w = cfg.point_mutation_width
-    delta = exact_uniform(key, p.consts.shape, -w, w)
+    delta = bits_grid_uniform(bits, -w, w)
     consts = jnp.clip(p.consts + delta, cfg.erc_min, cfg.erc_max)
     return Programs(p.ops, jnp.where(p.ops == ERC, consts, p.consts))
 
@@ -142,30 +177,47 @@ def next_generation(
     programs [R, P, 4, L], fitness [R, P], sensors [R].
     """
     P = programs.ops.shape[0]
+    T, L = cfg.tournament_size, cfg.length
     sensors = jnp.asarray(sensors, bool)
-    ks = jax.random.split(key, 11)
-    a = tournament_select(ks[0], fitness, P, cfg.tournament_size)
-    b = tournament_select(ks[1], fitness, P, cfg.tournament_size)
+    # all random words of the step in one threefry call (see tree.py: compile time)
+    layout = {
+        "tour_a": (T,),
+        "tour_b": (T,),
+        "flags": (6,),
+        "cx": _crossover_bits(cfg),
+        "mut": _mutation_bits(cfg),
+        "pm": (L,),
+    }
+    sizes = {name: math.prod(shape) for name, shape in layout.items()}
+    words = jax.random.bits(key, (P, sum(sizes.values())), jnp.uint32)
+    bits, at = {}, 0
+    for name, shape in layout.items():
+        bits[name] = words[:, at : at + sizes[name]].reshape(P, *shape)
+        at += sizes[name]
+    flags = bits["flags"]
+
+    a = _tournament(bits["tour_a"], fitness)
+    b = _tournament(bits["tour_b"], fitness)
     child = jax.tree.map(lambda x: x[a], programs)
 
-    do_cx = bernoulli(ks[2], cfg.p_crossover, (P,))
-    slot = jax.random.randint(ks[3], (P,), 0, N_PROGRAMS)
+    do_cx = bits_bernoulli(flags[:, 0], cfg.p_crossover)
+    slot = bits_int(flags[:, 1], N_PROGRAMS)
     p1 = _get_slot(child, slot)
     p2 = _get_slot(jax.tree.map(lambda x: x[b], programs), slot)
-    crossed = jax.vmap(partial(crossover, cfg=cfg))(jax.random.split(ks[4], P), p1, p2)
+    crossed = jax.vmap(partial(_crossover, cfg=cfg))(bits["cx"], p1, p2)
     child = _set_slot(child, slot, crossed, do_cx)
 
-    do_mut = bernoulli(ks[5], cfg.p_mutation, (P,))
-    slot = jax.random.randint(ks[6], (P,), 0, N_PROGRAMS)
-    mut = jax.vmap(partial(subtree_mutation, sensors=sensors, cfg=cfg))(
-        jax.random.split(ks[7], P), _get_slot(child, slot)
+    do_mut = bits_bernoulli(flags[:, 2], cfg.p_mutation)
+    slot = bits_int(flags[:, 3], N_PROGRAMS)
+    mut = jax.vmap(partial(_subtree_mutation, sensors=sensors, cfg=cfg))(
+        bits["mut"], _get_slot(child, slot)
     )
     child = _set_slot(child, slot, mut, do_mut)
 
     if cfg.p_point_mutation > 0:
-        do_pm = bernoulli(ks[8], cfg.p_point_mutation, (P,))
-        slot = jax.random.randint(ks[9], (P,), 0, N_PROGRAMS)
-        pm = point_mutation(ks[10], _get_slot(child, slot), cfg)
+        do_pm = bits_bernoulli(flags[:, 4], cfg.p_point_mutation)
+        slot = bits_int(flags[:, 5], N_PROGRAMS)
+        pm = _point_mutation(bits["pm"], _get_slot(child, slot), cfg)
         child = _set_slot(child, slot, pm, do_pm)
 
     e = min(cfg.elitism, P)

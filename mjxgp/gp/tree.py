@@ -79,26 +79,59 @@ def tree_info(ops: jax.Array) -> TreeInfo:
     return TreeInfo(n.astype(jnp.int32), in_prog, arity, start, depth, height.astype(jnp.int32))
 
 
-def exact_uniform(key: jax.Array, shape: tuple[int, ...], lo: float, hi: float) -> jax.Array:
-    """Uniform float32 in [lo, hi] on a grid of 2^-e with (hi-lo) 2^e <= 2^23.
+# ---- randomness -------------------------------------------------------------------------
+# Every random quantity is derived from raw uint32 threefry words with integer arithmetic, and
+# each function draws all its words with ONE jax.random.bits call: each threefry call is a
+# large unrolled kernel that costs XLA ~0.3 s of compile time on CPU, so a generation step with
+# dozens of randint/split calls compiled several times slower.
 
-    Built from an integer draw times a power of two, so the value is bit-identical on CPU and
-    GPU (no fused multiply-add can round differently).
-    """
+
+def bits_int(bits: jax.Array, n: jax.Array | int) -> jax.Array:
+    """Integers in [0, n) (n may be traced, n <= 2^24) from uint32 words: top 24 bits mod n
+    (bias < n / 2^24, negligible for our n)."""
+    return (bits >> 8).astype(jnp.int32) % jnp.maximum(jnp.asarray(n, jnp.int32), 1)
+
+
+def bits_bernoulli(bits: jax.Array, p: float) -> jax.Array:
+    """True with probability p: 24 random bits below an integer threshold."""
+    return (bits >> 8).astype(jnp.int32) < int(round(p * 2**24))
+
+
+def bits_grid_uniform(bits: jax.Array, lo: float, hi: float) -> jax.Array:
+    """Uniform float32 in [lo, hi] on a grid of 2^-e with (hi - lo) 2^e <= 2^23: an integer
+    times a power of two plus lo, so it is bit-identical on CPU and GPU (an exact product
+    cannot round differently under a fused multiply-add)."""
     e = int(np.floor(np.log2(2.0**23 / (hi - lo))))
     steps = int(np.floor((hi - lo) * 2.0**e))
-    k = jax.random.randint(key, shape, 0, steps + 1)
+    k = bits_int(bits, steps + 1)
     return jnp.float32(lo) + k.astype(jnp.float32) * jnp.float32(2.0**-e)
 
 
+def exact_uniform(key: jax.Array, shape: tuple[int, ...], lo: float, hi: float) -> jax.Array:
+    """``bits_grid_uniform`` of fresh words: uniform float32 in [lo, hi], backend-exact."""
+    return bits_grid_uniform(jax.random.bits(key, shape, jnp.uint32), lo, hi)
+
+
 def bernoulli(key: jax.Array, p: float, shape: tuple[int, ...] = ()) -> jax.Array:
-    """Deterministic Bernoulli: compares 24 random bits to an integer threshold."""
-    thresh = int(round(p * 2**24))
-    return jax.random.randint(key, shape, 0, 2**24) < thresh
+    """``bits_bernoulli`` of fresh words."""
+    return bits_bernoulli(jax.random.bits(key, shape, jnp.uint32), p)
+
+
+def tree_bits(cfg: GPConfig) -> tuple[int, ...]:
+    """Shape of the uint32 words ``random_tree_from_bits`` consumes."""
+    return (4, cfg.length)
 
 
 def random_tree(
     key: jax.Array, depth: jax.Array, full: jax.Array, sensors: jax.Array, cfg: GPConfig
+) -> Programs:
+    """One random tree from a key; see ``random_tree_from_bits``."""
+    bits = jax.random.bits(key, tree_bits(cfg), jnp.uint32)
+    return random_tree_from_bits(bits, depth, full, sensors, cfg)
+
+
+def random_tree_from_bits(
+    bits: jax.Array, depth: jax.Array, full: jax.Array, sensors: jax.Array, cfg: GPConfig
 ) -> Programs:
     """Grow one random tree (postfix, [L]) with maximum depth ``depth`` (root depth 1; clipped
     to max(cfg.init_depth_max, cfg.mutation_max_depth)).
@@ -108,7 +141,8 @@ def random_tree(
     depth >= 2 is a function. Terminals are drawn uniformly from eq. 6 (sensors False) or eq. 7
     (sensors True). Functions are only placed while the tree can still be closed within L tokens.
 
-    All arguments may be traced; vmap it for populations. The tree is generated in prefix order
+    ``bits``: uint32[4, L] random words (``tree_bits(cfg)``). All arguments may be traced; vmap
+    it for populations. The tree is generated in prefix order
     by a scan over L slots and then reversed: the reverse of a prefix string is the postfix
     string of the mirrored tree, which has the same distribution.
     """
@@ -117,12 +151,11 @@ def random_tree(
     # stack is sized by the largest depth any caller uses, not by L
     max_d = max(cfg.init_depth_max, cfg.mutation_max_depth)
     depth = jnp.minimum(depth, max_d)
-    k_kind, k_func, k_term, k_erc = jax.random.split(key, 4)
     n_term = jnp.where(sensors, N_TERM_CLOSED, N_TERM_OPEN)
-    kind = jax.random.randint(k_kind, (L,), 0, 2**24)  # function vs terminal in grow
-    func_choice = jax.random.randint(k_func, (L,), 0, N_FUNCTIONS)
-    term_choice = jax.random.randint(k_term, (L,), 0, 2**24) % n_term
-    ercs = exact_uniform(k_erc, (L,), cfg.erc_min, cfg.erc_max)
+    kind = (bits[0] >> 8).astype(jnp.int32)  # 24 bits: function vs terminal in grow
+    func_choice = bits_int(bits[1], N_FUNCTIONS)
+    term_choice = bits_int(bits[2], n_term)
+    ercs = bits_grid_uniform(bits[3], cfg.erc_min, cfg.erc_max)
     # P(function) in grow = nF / (nF + nT): compare 24 bits against an integer threshold
     func_thresh = (N_FUNCTIONS * 2**24) // (N_FUNCTIONS + n_term)
     funcs = jnp.asarray(_FUNCTION_TABLE)
