@@ -41,7 +41,7 @@ from .tokens import (
     empty_programs,
     stack_programs,
 )
-from .tree import TreeInfo, is_valid, random_tree, tree_info
+from .tree import TreeInfo, is_valid, random_tree, random_tree_from_bits, tree_bits, tree_info
 
 # short names for the pieces of next_generation
 select = tournament_select
@@ -83,12 +83,14 @@ __all__ = [
     "protected_exp",
     "ramped_half_and_half",
     "random_tree",
+    "random_tree_from_bits",
     "select",
     "sigmoid",
     "stack_programs",
     "subtree_mutation",
     "to_infix",
     "tournament_select",
+    "tree_bits",
     "tree_info",
     "validate",
 ]
