@@ -1,4 +1,6 @@
-"""Stack-machine interpreter for postfix programs, written for vmap/jit.
+"""Interpreters for postfix programs, written for vmap/jit: a stack machine (``evaluate``,
+``evaluate_batch``) and a faster register form (``lower`` once per generation, then
+``evaluate_lowered`` every control step). Both give bit-identical results on valid programs.
 
 The stack is kept top-first in a fixed array ``S[..., D]`` (``S[0]`` is the top). A push is a
 static shift right, a binary op a static shift left: no dynamic indexing, so under vmap every
