@@ -98,11 +98,16 @@ def state_digest(tree: Any) -> str:
     return h.hexdigest()
 
 
-def _manager(folder: Path) -> Any:
+def _manager(folder: Path, writable: bool = True) -> Any:
+    """Orbax manager of ``folder/checkpoints``. Only the writer may delete unfinished saves
+    (a kill -9 leaves them): a reader must not touch a save in flight of a live run."""
     import orbax.checkpoint as ocp
 
     options = ocp.CheckpointManagerOptions(
-        max_to_keep=MAX_TO_KEEP, create=True, cleanup_tmp_directories=True
+        max_to_keep=MAX_TO_KEEP,
+        create=writable,
+        cleanup_tmp_directories=writable,
+        read_only=not writable,
     )
     return ocp.CheckpointManager((folder / CHECKPOINT_DIR).absolute(), options=options)
 
@@ -113,18 +118,25 @@ def _abstract(tree: Any) -> Any:
 
 
 def restore_latest(
-    folder: Path, like: Any, check: Callable[[Any], None] | None = None
+    folder: Path,
+    like: Any,
+    check: Callable[[Any], None] | None = None,
+    *,
+    quarantine: bool = False,
 ) -> tuple[Any, dict[str, Any]] | None:
     """Newest checkpoint of ``folder`` that restores and matches its digest, else None.
 
     ``like`` is the state tree (arrays or ShapeDtypeStructs) it must match, ``check`` an extra
-    test of the restored tree that raises if it is unusable. Bad checkpoints
-    (unreadable, wrong shapes, digest mismatch) are reported and moved to ``corrupt/`` so the
-    steps can be written again.
+    test of the restored tree that raises if it is unusable. Bad checkpoints (unreadable,
+    wrong shapes, digest mismatch) are reported and skipped. Read-only unless ``quarantine``
+    (the resuming writer): then bad ones move to ``corrupt/`` so their steps can be rewritten,
+    and unfinished saves are cleaned up.
     """
     import orbax.checkpoint as ocp
 
-    mngr = _manager(folder)
+    if not (folder / CHECKPOINT_DIR).is_dir():
+        return None
+    mngr = _manager(folder, writable=quarantine)
     found = None
     bad = []
     for s in sorted(mngr.all_steps(), reverse=True):
@@ -147,7 +159,7 @@ def restore_latest(
             print(f"checkpoint {s}: unusable ({type(e).__name__}: {e}); trying the previous one")
             bad.append(s)
     mngr.close()
-    for s in bad:
+    for s in bad if quarantine else ():
         dest = folder / "corrupt" / f"{s}-{int(time.time())}"
         dest.parent.mkdir(exist_ok=True)
         shutil.move(str(folder / CHECKPOINT_DIR / str(s)), dest)
@@ -338,7 +350,10 @@ def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) ->
     start, elapsed0 = 0, 0.0
     if cfg.resume is not None:
         got = restore_latest(
-            folder, evolve.to_tree(state), functools.partial(check_programs, cfg=cfg)
+            folder,
+            evolve.to_tree(state),
+            functools.partial(check_programs, cfg=cfg),
+            quarantine=True,
         )
         if got is None:
             print(f"{folder}: no usable checkpoint; starting from generation 0")

@@ -138,9 +138,16 @@ def test_corrupt_last_checkpoint_falls_back(full_run: Path, tmp_path: Path, caps
     (out / "checkpoints" / "4.orbax-checkpoint-tmp-123").mkdir()
     cfg_path = out / "config.json"
     cfg_path.write_text(cfg_path.read_text().replace(str(full_run), str(out)))
+    # a reader (analysis) falls back too, but moves and deletes nothing
+    cfg = C.load_config([f"resume={out}"])
+    like = evolve.to_tree(evolve.jit_init(cfg, evolve.initial_key(cfg), train.seed_programs(cfg)))
+    _, meta = train.restore_latest(out, like)
+    assert meta["generation"] == 2
+    assert (out / "checkpoints" / "3").exists() and not (out / "corrupt").exists()
     assert train.main([f"resume={out}"], make_evaluate=make_fake_evaluate) == 0
     text = capsys.readouterr().out
     assert "checkpoint 3: unusable" in text and "resuming at generation 2" in text
+    assert (out / "corrupt").is_dir()
     _assert_same_tree(_load_state(out)[0], _load_state(full_run)[0])
 
 
