@@ -31,12 +31,13 @@ import mujoco.rollout
 import numpy as np
 
 from mjxgp.config import ConfigError, apply, parse_overrides, settings, type_name
-from mjxgp.gp import GPConfig, init_population, next_generation, parse_population
+from mjxgp.gp import GPConfig, init_population, lower, next_generation, parse_population
 from mjxgp.gp.bench import interpreter_throughput
 from mjxgp.sim import SCENARIOS, SimConfig, gait, gp_rhs, make_evaluator
 from mjxgp.sim.cpg import controller_step, initial_z
 from mjxgp.sim.model import robot_index
 from mjxgp.sim.physics import build_model, initial_data
+from mjxgp.sim.rollout import lowered_rhs
 
 PARTS = ("mjx", "c", "interpreter", "variation", "breakdown", "scaling")
 DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
@@ -163,8 +164,7 @@ def bench_c(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
 
 def bench_mjx(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
-    rhs = lambda p, x: gp_rhs(p, x, cfg.gp)  # noqa: E731
-    ev = make_evaluator(sc, cfg.sim, rhs=rhs)
+    ev = make_evaluator(sc, cfg.sim, gp=cfg.gp)
     result: dict[str, Any] = {}
 
     def run():
@@ -194,13 +194,13 @@ def bench_breakdown(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str
     the same evaluation with a zero-cost right-hand side, and with physics stepped but the
     interpreter run twice per period (its cost counted twice)."""
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
-    full = make_evaluator(sc, cfg.sim, rhs=lambda p, x: gp_rhs(p, x, cfg.gp))
+    full = make_evaluator(sc, cfg.sim, gp=cfg.gp)
     zero = make_evaluator(sc, cfg.sim, rhs=_zero_rhs)
 
     def twice(p, x):
-        return gp_rhs(p, x, cfg.gp) + 1e-30 * gp_rhs(p, jnp.flip(x, -1), cfg.gp)
+        return lowered_rhs(p, x, cfg.gp) + 1e-30 * lowered_rhs(p, jnp.flip(x, -1), cfg.gp)
 
-    double = make_evaluator(sc, cfg.sim, rhs=twice)
+    double = make_evaluator(sc, cfg.sim, rhs=twice, prepare=lower)
     out = {
         name: timed(lambda f=f: f(programs), cfg.repeats)
         for name, f in (("full", full), ("zero_controller", zero), ("double_interpreter", double))
@@ -221,7 +221,7 @@ def bench_scaling(cfg: BenchConfig, horizon: float) -> dict[str, Any]:
     rows = []
     for n in cfg.scaling_populations:
         progs = population(dataclasses.replace(cfg, population=n))
-        ev = make_evaluator(sc, cfg.sim, rhs=lambda p, x: gp_rhs(p, x, cfg.gp))
+        ev = make_evaluator(sc, cfg.sim, gp=cfg.gp)
         t = timed(lambda ev=ev, progs=progs: ev(progs), cfg.repeats)
         rows.append(
             {

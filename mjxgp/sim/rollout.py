@@ -8,6 +8,7 @@ substeps. There is no Python loop over individuals, stages or steps.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -16,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from mjxgp.gp import GPConfig, Programs, evaluate
+from mjxgp.gp import GPConfig, Lowered, Programs, evaluate_batch, evaluate_lowered, lower
 from mjxgp.sim.cpg import RightHandSide, controller_step, initial_z, normalise_sensors
 from mjxgp.sim.fitness import fitness
 from mjxgp.sim.model import robot_index
@@ -64,8 +65,13 @@ class _World:
 def gp_rhs(programs: Programs, inputs: jax.Array, cfg: GPConfig = GPConfig()) -> jax.Array:
     """The GP interpreter as a right-hand side: programs Programs[4, L], inputs f32[2, 4, 11]
     -> z_dot f32[2, 4]; program j (PROGRAM_NAMES order) drives joint j of both legs."""
-    per_program = jax.vmap(lambda p, x: evaluate(p, x, cfg))  # over the 4 programs
-    return jax.vmap(per_program, in_axes=(None, 0))(programs, inputs)  # over the 2 legs
+    return evaluate_batch(programs, inputs, cfg)
+
+
+def lowered_rhs(lowered: Lowered, inputs: jax.Array, cfg: GPConfig = GPConfig()) -> jax.Array:
+    """gp_rhs for programs lowered once per evaluation (mjxgp.gp.lower): the same values,
+    bit for bit, without the interpreter's stack."""
+    return evaluate_lowered(lowered, inputs, cfg)
 
 
 def make_evaluator(
@@ -74,13 +80,18 @@ def make_evaluator(
     *,
     feedback: bool = True,
     record: bool = False,
-    rhs: RightHandSide = gp_rhs,
+    rhs: RightHandSide | None = None,
+    prepare: Callable[[Any], Any] | None = None,
+    gp: GPConfig | None = None,
     devices: Sequence[jax.Device] | None = None,
 ) -> Callable[[Any], EvalResult]:
     """Build the jitted population evaluation for a scenario.
 
-    The returned function takes the individuals' parameters with a leading axis N (for the
-    default `rhs`, Programs[N, 4, L]) and returns an EvalResult. `feedback=False` replaces
+    The returned function takes the individuals' parameters with a leading axis N and returns
+    an EvalResult. By default the controller is the GP interpreter (`gp` settings): the
+    parameters are Programs[N, 4, L], lowered once per call. Any other right-hand side
+    `rhs(params_i, inputs)` may be given (mjxgp.sim.cpg), with an optional `prepare(params)`
+    applied once to the whole batch before the loop. `feedback=False` replaces
     every sensor input by zero (the paper's disabled-feedback test). `record=True` adds the
     trajectories; with it off, nothing is stacked over time.
 
@@ -89,6 +100,8 @@ def make_evaluator(
     results equal a single device's. The function also works inside an outer jit.
     """
     sim = sim or SimConfig()
+    if rhs is None:
+        rhs, prepare = functools.partial(lowered_rhs, cfg=gp or GPConfig()), lower
     m = build_model(sim)
     mx = mjx.put_model(m)
     idx = robot_index(m)
@@ -180,7 +193,7 @@ def make_evaluator(
             params = jax.tree.map(
                 lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), params
             )
-        params = shard(params)
+        params = shard(params if prepare is None else prepare(params))
         n = n_real + pad
         s = scenario.n_stages
         z0 = initial_z(cpg)
