@@ -372,6 +372,10 @@ def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) ->
     times: list[float] = []
     compile_note = ""
     try:
+        if start < cfg.generations:
+            t0 = time.perf_counter()
+            evolve.compile_step(state, evaluate_fn, cfg)
+            compile_note = f"compile {time.perf_counter() - t0:.1f} s"
         for g in range(start, cfg.generations):
             t0 = time.perf_counter()
             state, metrics = evolve.jit_step(state, evaluate_fn, cfg)
@@ -381,14 +385,10 @@ def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) ->
             eps = n_eval / dt_s
             logs.generation(metrics, dt_s, eps)
             elapsed = elapsed0 + time.perf_counter() - t_begin
-            per_gen = min(times[1:]) if len(times) > 1 else dt_s
-            eta = per_gen * (cfg.generations - g - 1)
+            eta = float(np.mean(times[-5:])) * (cfg.generations - g - 1)
             line = progress_line(cfg, metrics, g, elapsed, eta, eps)
             if len(times) == 1:
-                line += " (first call: includes compilation)"
-            elif len(times) == 2:
-                compile_note = f"compile ~{times[0] - times[1]:.1f} s"
-                line += f" ({compile_note})"
+                line += f" ({compile_note} before this generation)"
             print(line, flush=True)
             done = g + 1
             if done % cfg.checkpoint_every == 0 or done == cfg.generations:

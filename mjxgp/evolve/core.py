@@ -339,6 +339,12 @@ def jit_step(
     return _step_jit(state, evaluate_fn, core_config(cfg))
 
 
+def compile_step(state: EvolutionState, evaluate_fn: EvaluateFn, cfg: TrainConfig) -> None:
+    """Compile :func:`jit_step` for ``state``'s shapes ahead of the first call (so the caller can
+    time compilation apart from the first generation); later calls reuse it."""
+    _step_jit.lower(state, evaluate_fn, core_config(cfg)).compile()
+
+
 def initial_key(cfg: TrainConfig) -> jax.Array:
     """uint32[2] base key of a command: ``PRNGKey(cfg.seed)``."""
     return jax.random.PRNGKey(cfg.seed)

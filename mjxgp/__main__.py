@@ -1,0 +1,7 @@
+"""``python -m mjxgp ...`` is ``python -m mjxgp.train ...``."""
+
+import sys
+
+from mjxgp.train import main
+
+sys.exit(main())
