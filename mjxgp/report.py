@@ -87,8 +87,10 @@ def build_report(
     everyone = sols + seeds
     c2 = [i for i, s in enumerate(sols) if s.controller == 2]
     flags = [True] * len(everyone) + [False] * len(c2)
+    # the training's batch layout, so the best individuals' replays repeat their stored values
+    layout = replay.training_slots(sols, len(flags) - len(sols), cfg)
     both = replay.replay_solutions(
-        everyone + [sols[i] for i in c2], scenario, cfg.sim, cfg.gp, feedback=flags
+        everyone + [sols[i] for i in c2], scenario, cfg.sim, cfg.gp, feedback=flags, layout=layout
     )
     normal = replay.take(both, range(len(everyone)))
     no_fb = None
@@ -100,7 +102,11 @@ def build_report(
     md += ["## Replay in MJX", ""]
     if scenario == cfg.scenario:
         err = float(np.max(np.abs(normal.fitness[:n] - stored)))
-        md.append(f"Largest |replayed - stored fitness| over the best individuals: {err:.2e}.")
+        how = "in the training's batch layout" if layout else "(training layout unknown)"
+        md.append(
+            f"Largest |replayed - stored fitness| over the best individuals, replayed {how}: "
+            f"{err:.2e}."
+        )
     else:
         md.append("Replay duration differs from the run's: stored fitnesses are not comparable.")
     md += ["", checks.displacement_rows(everyone, normal), ""]

@@ -51,14 +51,15 @@ def default_evaluator(cfg: TrainConfig) -> Any:
 
     Cached, so commands in one process with the same scenario share one compiled step.
     """
-    return _evaluator(cfg.scenario, cfg.sim, 2 in cfg.controllers)
+    return _evaluator(cfg.scenario, cfg.sim, cfg.gp, 2 in cfg.controllers)
 
 
 @functools.cache
-def _evaluator(scenario: Any, sim: Any, feedback: bool) -> Any:
+def _evaluator(scenario: Any, sim: Any, gp_cfg: Any, feedback: bool) -> Any:
     from mjxgp.sim import make_evaluator
 
-    return make_evaluator(scenario, sim, feedback=feedback)
+    # the interpreter follows the GP settings (program length, stack, dispatch)
+    return make_evaluator(scenario, sim, feedback=feedback, gp=gp_cfg)
 
 
 def seed_programs(cfg: TrainConfig) -> Any:

@@ -1,0 +1,54 @@
+"""Analysis of run folders: load, replay in MJX and MuJoCo C, the paper's figures and tables.
+
+Public API:
+- runs: load_run(folder, checkpoint=) -> Run (cfg, solutions, metrics, state); Solution;
+  seed_solutions(cfg); restore_state; best_table (the four motor programs as infix text).
+- replay: replay_solutions / replay_mjx (one batched MJX call, record=True, per-individual
+  feedback switch) -> Replay; replay_reference (MuJoCo C) -> Reference; agreement;
+  training_slots (the training's batch layout, for exact replays); with_duration (replay_s).
+- figures: displacement_figure (Fig. 3/7), fitness_figure (Fig. 4), trajectory_figure
+  (Fig. 5/8/9/10), save.
+- checks: table2, completed, walked_full_path, converse_scenario, improvement_over_seed.
+``python -m mjxgp.report`` puts them together into report.md.
+"""
+
+from mjxgp.analysis import checks, figures
+from mjxgp.analysis.replay import (
+    Reference,
+    Replay,
+    agreement,
+    replay_mjx,
+    replay_reference,
+    replay_solutions,
+    training_slots,
+    with_duration,
+)
+from mjxgp.analysis.runs import (
+    Run,
+    Solution,
+    best_table,
+    load_config,
+    load_run,
+    restore_state,
+    seed_solutions,
+)
+
+__all__ = [
+    "Reference",
+    "Replay",
+    "Run",
+    "Solution",
+    "agreement",
+    "best_table",
+    "checks",
+    "figures",
+    "load_config",
+    "load_run",
+    "replay_mjx",
+    "replay_reference",
+    "replay_solutions",
+    "restore_state",
+    "seed_solutions",
+    "training_slots",
+    "with_duration",
+]

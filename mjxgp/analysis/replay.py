@@ -2,10 +2,19 @@
 
 Evaluators are cached by (scenario, sim, gp) and the batch is padded to a power of two, so
 replays of different numbers of individuals share one compiled function (a compile is ~30 s
-on a small CPU). The disabled-feedback test is a per-individual switch inside that function
-rather than a second evaluator (``make_evaluator(feedback=False)``): sensors reach the
-controller only through the program inputs (:func:`mjxgp.sim.cpg.program_inputs`), so zeroing
-the sensor inputs there is the same test, and normal and ablated individuals share one call.
+on a small CPU).
+
+Bit-for-bit reproduction of a stored fitness needs the training's batch layout: XLA's results
+for one world depend slightly on the batch size and the world's position in it (vector lanes),
+and a walking robot amplifies a 1e-7 difference to millimetres within a second. So
+:func:`training_slots` puts each best individual where training evaluated it
+(run, controller, index in the population of R x C x P) and the other individuals in the free
+slots; with it the replay equals the stored fitness exactly.
+
+The disabled-feedback test is a per-individual switch inside that function rather than a
+second evaluator (``make_evaluator(feedback=False)``): sensors reach the controller only through
+the program inputs (:func:`mjxgp.sim.cpg.program_inputs`), so zeroing the sensor inputs there is
+the same test, and normal and ablated individuals share one call.
 """
 
 from __future__ import annotations
@@ -24,7 +33,7 @@ from mjxgp.gp import GPConfig
 from mjxgp.gp.tokens import N_OPEN_LOOP_INPUTS
 from mjxgp.sim import Scenario, SimConfig, gp_rhs, make_evaluator
 
-MIN_BATCH = 16
+MIN_BATCH = 32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +72,27 @@ def stack(programs: Sequence[gp.Programs]) -> gp.Programs:
         np.stack([np.asarray(p.ops) for p in programs]),
         np.stack([np.asarray(p.consts) for p in programs]),
     )
+
+
+def training_slots(
+    solutions: Sequence[Solution], n_extra: int, cfg: Any
+) -> tuple[list[int], int] | None:
+    """(slot of each of ``solutions`` and then of ``n_extra`` more individuals, batch size) for
+    the training's layout of ``cfg`` (a TrainConfig): batch R x C x P, solution of (run r,
+    controller c, index i) at ``(r * C + c) * P + i``. None if an index is unknown or the
+    batch has too few free slots."""
+    c_count, p = len(cfg.controllers), cfg.population
+    size = cfg.runs * c_count * p
+    slots = []
+    for s in solutions:
+        if s.index < 0 or s.controller not in cfg.controllers:
+            return None
+        r = s.run - cfg.first_run
+        slots.append((r * c_count + cfg.controllers.index(s.controller)) * p + s.index)
+    free = sorted(set(range(size)) - set(slots))
+    if len(set(slots)) != len(slots) or len(free) < n_extra:
+        return None
+    return slots + free[:n_extra], size
 
 
 def padded_size(n: int) -> int:
@@ -121,21 +151,26 @@ def replay_mjx(
     gp_cfg: GPConfig,
     *,
     feedback: bool | Sequence[bool] = True,
+    layout: tuple[Sequence[int], int] | None = None,
 ) -> Replay:
     """Replay individuals (each Programs[4, L]) in ONE batched MJX call with record=True.
 
     feedback: one flag for all, or one per individual (False: sensor inputs set to 0).
+    layout: (slot of each individual, batch size), e.g. :func:`training_slots`; default:
+    slots 0..n-1 of a :func:`padded_size` batch. Free slots hold copies of the first one.
     """
     n = len(programs)
     if n == 0:
         raise ValueError("nothing to replay")
+    slots, size = layout if layout is not None else (range(n), padded_size(n))
+    slots = np.asarray(slots, int)
     fb = np.broadcast_to(np.asarray(feedback, bool), (n,)).copy()
-    batch = (stack(programs), fb)
-    pad = padded_size(n) - n
-    if pad:  # copies of the first individual, dropped below
-        batch = jax.tree.map(lambda x: np.concatenate([x, np.repeat(x[:1], pad, 0)]), batch)
+    ind = (stack(programs), fb)
+    where = np.zeros(size, int)  # which individual fills each slot
+    where[slots] = np.arange(n)
+    batch = jax.tree.map(lambda x: x[where], ind)
     res = evaluator(scenario, sim, gp_cfg)(batch)
-    res = jax.tree.map(lambda x: np.asarray(x)[:n], res)
+    res = jax.tree.map(lambda x: np.asarray(x)[slots], res)
     tr = res.trajectory
     return Replay(
         scenario=scenario,
@@ -160,9 +195,11 @@ def replay_solutions(
     gp_cfg: GPConfig,
     *,
     feedback: bool | Sequence[bool] = True,
+    layout: tuple[Sequence[int], int] | None = None,
 ) -> Replay:
     """:func:`replay_mjx` of solutions, in the given order."""
-    return replay_mjx([s.programs for s in solutions], scenario, sim, gp_cfg, feedback=feedback)
+    progs = [s.programs for s in solutions]
+    return replay_mjx(progs, scenario, sim, gp_cfg, feedback=feedback, layout=layout)
 
 
 @functools.cache

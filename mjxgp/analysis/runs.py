@@ -33,6 +33,8 @@ class Solution:
         generation: generation it was evaluated in (-1: unknown / a seed).
         forward, lateral: f[S] stored displacements per stage (m), NaN if not stored.
         fell: bool[S] stored falls.
+        index: its position in its (run, controller) population when it was evaluated (from
+            best.jsonl; -1 unknown). With it a replay can repeat the training's batch layout.
     """
 
     label: str
@@ -45,6 +47,7 @@ class Solution:
     forward: np.ndarray
     lateral: np.ndarray
     fell: np.ndarray
+    index: int = -1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,6 +226,17 @@ def seed_solutions(cfg: TrainConfig, n: int | None = None) -> tuple[Solution, ..
     return tuple(out)
 
 
+def with_indices(
+    solutions: tuple[Solution, ...], best: list[dict[str, Any]]
+) -> tuple[Solution, ...]:
+    """Solutions with ``index`` taken from the best.jsonl record of their generation."""
+    where = {(b["generation"], b["run"], b["controller"]): int(b["index"]) for b in best}
+    return tuple(
+        dataclasses.replace(s, index=where.get((s.generation, s.run, s.controller), -1))
+        for s in solutions
+    )
+
+
 def load_run(folder: str | Path, checkpoint: int | None = None) -> Run:
     """Load a run folder at a checkpoint (default: the newest usable one).
 
@@ -240,6 +254,7 @@ def load_run(folder: str | Path, checkpoint: int | None = None) -> Run:
             raise FileNotFoundError(f"{folder}: neither a usable checkpoint nor summary.json")
         summary = json.loads(summary_path.read_text())
         tree, generation, sols = None, int(summary["generations"]), summary_solutions(summary)
+    sols = with_indices(sols, read_jsonl(folder / "best.jsonl"))
     metrics = tuple(read_jsonl(folder / "metrics.jsonl"))
     return Run(folder, cfg, generation, sols, metrics, tree)
 

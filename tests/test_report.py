@@ -1,0 +1,51 @@
+"""python -m mjxgp.report on the session's smoke run writes every figure and the tables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mjxgp import report
+
+PNG = b"\x89PNG\r\n\x1a\n"
+FIGURES = (
+    "displacement.png",
+    "fitness.png",
+    "trajectory_c1.png",
+    "trajectory_c2.png",
+    "full_slope.png",
+    "trajectory_reference.png",
+)
+
+
+@pytest.fixture(scope="module")
+def report_dir(smoke_run, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("report")
+    assert report.main([str(smoke_run), "replay_s=1.0", f"out={out}"]) == 0
+    return out
+
+
+def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
+    md = (report_dir / "report.md").read_text()
+    for name in FIGURES:
+        data = (report_dir / name).read_bytes()
+        assert data.startswith(PNG) and len(data) > 2000, name
+        assert f"({name})" in md, name
+    for heading in (
+        "## Best individuals",
+        "## Table 2",
+        "## Converse and lower slopes",
+        "## Best solution vs best seed",
+        "## MJX vs MuJoCo C",
+        "## Video",
+    ):
+        assert heading in md
+    assert "| run0 c2 |" in md and "disabled feedback" in md and "full slope" in md
+    assert "Largest |replayed - stored fitness|" in md
+    assert "Lower slopes: not tested" in md
+
+
+def test_report_rejects_bad_arguments(smoke_run) -> None:
+    assert report.main([str(smoke_run), "bogus=1"]) == 2
+    assert report.main([str(smoke_run), "checkpoint=999"]) == 2
