@@ -285,8 +285,9 @@ def apply(cfg: Any, updates: Mapping[str, Any], prefix: str = "") -> Any:
     try:
         return dataclasses.replace(cfg, **direct)
     except (ValueError, TypeError) as e:
-        where = prefix.rstrip(".") or "config"
-        msg = str(e)
+        where, msg = prefix.rstrip(".") or "config", str(e)
+        if msg.split(" ", 1)[0] in fields:  # "p_mutation must be ..." names its field
+            msg = prefix + msg
         raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from e
 
 
@@ -348,16 +349,6 @@ def load_experiment(exp: str) -> dict[str, Any]:
     return flat
 
 
-def terrain_choices() -> tuple[str, ...]:
-    """Terrain names the simulator knows (its own constant when it exports one)."""
-    import mjxgp.sim as sim
-
-    for name in ("TERRAINS", "TERRAIN_NAMES"):
-        if hasattr(sim, name):
-            return tuple(getattr(sim, name))
-    return ("flat", "up", "down", "sine")  # documented in the Scenario interface
-
-
 def validate(cfg: TrainConfig) -> TrainConfig:
     """Check values that are well typed but impossible. Returns ``cfg``; raises ConfigError."""
 
@@ -386,26 +377,7 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "n_seeds",
         f"must be in [0, population={cfg.population}], got {cfg.n_seeds}",
     )
-    for name in ("p_crossover", "p_mutation"):
-        if hasattr(gp, name):
-            v = getattr(gp, name)
-            need(0.0 <= v <= 1.0, f"gp.{name}", f"must be in [0, 1], got {v}")
-    for name in ("max_depth", "length", "tournament_size"):
-        if hasattr(gp, name):
-            need(getattr(gp, name) >= 1, f"gp.{name}", "must be >= 1")
-    sc = cfg.scenario
-    need(len(sc.terrains) >= 1, "scenario.terrains", "needs at least one stage")
-    choices = terrain_choices()
-    for t in sc.terrains:
-        need(t in choices, "scenario.terrains", f"unknown terrain {t!r}; choices: {choices}")
-    need(sc.duration_s > 0, "scenario.duration_s", f"must be > 0 s, got {sc.duration_s}")
-    need(
-        sc.max_forward_m is None or sc.max_forward_m > 0,
-        "scenario.max_forward_m",
-        f"must be > 0 m or none, got {sc.max_forward_m}",
-    )
-    need(sc.c_fall >= 0, "scenario.c_fall", f"must be >= 0, got {sc.c_fall}")
-    need(sc.c_nan >= 0, "scenario.c_nan", f"must be >= 0, got {sc.c_nan}")
+    # GPConfig, Scenario and SimConfig check their own fields when built (see apply)
     return cfg
 
 

@@ -149,6 +149,11 @@ class GPConfig:
             raise ValueError("dispatch must be 'select' or 'switch'")
         if not self.erc_min < self.erc_max:
             raise ValueError("erc_min must be < erc_max")
+        if self.tournament_size < 1 or self.elitism < 0:
+            raise ValueError("tournament_size must be >= 1 and elitism >= 0")
+        for name in ("p_crossover", "p_mutation", "p_internal", "p_point_mutation"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
 
     @property
     def stack(self) -> int:

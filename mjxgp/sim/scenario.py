@@ -37,11 +37,12 @@ class Scenario:
                     f"scenario.terrains: unknown terrain {t!r}; valid: {', '.join(TERRAINS)}"
                 )
         if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
-            raise ValueError(f"scenario.duration_s must be positive, got {self.duration_s}")
+            raise ValueError(f"scenario.duration_s must be > 0 s, got {self.duration_s}")
         if self.max_forward_m is not None and not self.max_forward_m > 0:
             raise ValueError(f"scenario.max_forward_m must be positive, got {self.max_forward_m}")
-        if self.c_fall < 0 or self.c_nan < 0:
-            raise ValueError("scenario.c_fall and scenario.c_nan must be non-negative")
+        for name in ("c_fall", "c_nan"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"scenario.{name} must be >= 0, got {getattr(self, name)}")
 
     @property
     def n_stages(self) -> int:
