@@ -42,6 +42,28 @@ class ConfigError(ValueError):
 
 
 @dataclass(frozen=True)
+class DistributedConfig:
+    """Multi-host runs through :func:`jax.distributed.initialize` (off: one host).
+
+    The runs are independent evolutions, so the hosts share them out and need no communication
+    in the hot loop: process k of n evolves runs ``first_run + k * runs / n ...`` into
+    ``<out>/process<k>``, a complete run folder of its own. Unset fields are left to JAX (a
+    cluster's own environment: SLURM, Open MPI, Kubernetes; or JAX_COORDINATOR_ADDRESS).
+    """
+
+    enabled: bool = field(default=False, metadata={"help": "start jax.distributed"})
+    coordinator: str | None = field(
+        default=None, metadata={"help": "host:port of process 0; none: detected by JAX"}
+    )
+    num_processes: int | None = field(
+        default=None, metadata={"help": "processes (hosts); none: detected by JAX"}
+    )
+    process_id: int | None = field(
+        default=None, metadata={"help": "this process's index; none: detected by JAX"}
+    )
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """Everything one ``python -m mjxgp.train`` command needs. Hashable, so it can be static."""
 
@@ -68,6 +90,7 @@ class TrainConfig:
     checkpoint_every: int = field(default=1, metadata={"help": "generations between checkpoints"})
     overwrite: bool = field(default=False, metadata={"help": "replace an existing out folder"})
     resume: str | None = field(default=None, metadata={"help": "run folder to continue"})
+    distributed: DistributedConfig = field(default_factory=DistributedConfig)
 
     @property
     def n_stages(self) -> int:
@@ -377,6 +400,17 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "n_seeds",
         f"must be in [0, population={cfg.population}], got {cfg.n_seeds}",
     )
+    dist = cfg.distributed
+    if dist.enabled:
+        need(cfg.resume is None, "distributed.enabled", "resume each process folder on its own")
+        need(cfg.out is not None, "out", "required with distributed.enabled (one folder for all)")
+        n = dist.num_processes
+        need(n is None or n >= 1, "distributed.num_processes", f"must be >= 1, got {n}")
+        need(
+            n is None or cfg.runs % n == 0,
+            "runs",
+            f"{cfg.runs} runs do not split evenly over distributed.num_processes={n}",
+        )
     # GPConfig, Scenario and SimConfig check their own fields when built (see apply)
     return cfg
 

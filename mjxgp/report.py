@@ -20,6 +20,7 @@ from mjxgp.analysis import checks, figures, replay
 from mjxgp.analysis.replay import Replay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.sim import SCENARIOS
+from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT
 
 
 def best_of(solutions: Sequence[Solution], fitness: np.ndarray, controller: int) -> int | None:
@@ -60,6 +61,10 @@ def build_report(
 ) -> Path:
     """Replay the run's best individuals and write report.md and its figures; returns its path."""
     t0 = time.perf_counter()
+
+    def say(msg: str) -> None:  # progress: replays of long stages take minutes on a CPU
+        print(f"[report {time.perf_counter() - t0:4.0f} s] {msg}", flush=True)
+
     run: Run = load_run(folder, checkpoint)
     cfg = run.cfg
     out = Path(out) if out is not None else Path(folder) / "report"
@@ -89,6 +94,10 @@ def build_report(
     flags = [True] * len(everyone) + [False] * len(c2)
     # the training's batch layout, so the best individuals' replays repeat their stored values
     layout = replay.training_slots(sols, len(flags) - len(sols), cfg)
+    say(
+        f"generation {run.generation}: replaying {len(flags)} individuals on "
+        f"{list(scenario.terrains)} ({scenario.duration_s:g} s) in MJX"
+    )
     both = replay.replay_solutions(
         everyone + [sols[i] for i in c2], scenario, cfg.sim, cfg.gp, feedback=flags, layout=layout
     )
@@ -147,6 +156,7 @@ def build_report(
 
     # --- Table 2: disabled feedback and full slope
     full_sc = replay.with_duration(SCENARIOS["full_sine"], replay_s)
+    say(f"replaying {len(sols)} best individuals on the full slope ({full_sc.duration_s:g} s)")
     full = replay.replay_solutions(sols, full_sc, cfg.sim, cfg.gp)
     md += [
         "## Table 2",
@@ -174,6 +184,7 @@ def build_report(
     conv = checks.converse_scenario(cfg.scenario)
     if conv is not None:
         conv = replay.with_duration(conv, replay_s)
+        say(f"replaying {len(sols)} best individuals on the converse slope {conv.terrains}")
         rc = replay.replay_solutions(sols, conv, cfg.sim, cfg.gp)
         md += [
             f"Evolved on {cfg.scenario.terrains[0]}, replayed on {conv.terrains[0]} "
@@ -184,13 +195,22 @@ def build_report(
         ]
     else:
         md.append("Converse slope: not applicable (not a single-slope run).")
-    md += [
-        "",
-        "Lower slopes: not tested. mjxgp.sim.terrain has one fixed slope (SLOPE_HEIGHT = "
-        "5.5 cm, 9.8 degrees) and no lower-slope terrain; the test needs a terrain parameter "
-        "for the slope height.",
-        "",
-    ]
+    md.append("")
+    low = checks.lower_scenario(cfg.scenario)
+    if low is not None:
+        low = replay.with_duration(low, replay_s)
+        say(f"replaying {len(sols)} best individuals on the lower slopes {list(low.terrains)}")
+        rl = replay.replay_solutions(sols, low, cfg.sim, cfg.gp)
+        md += [
+            f"The same stages on slopes of {LOW_SLOPE_SCALE:g} x the height "
+            f"({LOW_SLOPE_SCALE * SLOPE_HEIGHT * 100:.2f} cm; the paper's solutions all walked "
+            "lower slopes):",
+            "",
+            checks.displacement_rows(sols, rl),
+            "",
+        ]
+    else:
+        md += ["Lower slopes: not applicable (no slope in the run's scenario).", ""]
 
     # --- flat ground: comparison with the best seed (the paper's 360% / 43%)
     if cfg.scenario.terrains == ("flat",):
@@ -221,6 +241,7 @@ def build_report(
             i = best_of(sols, normal.fitness, c)
             if i is None:
                 continue
+            say(f"replaying {sols[i].label} in MuJoCo C")
             ref = replay.replay_reference(sols[i].programs, scenario, cfg.sim, cfg.gp)
             ag = replay.agreement(normal, i, ref)
             for k, t in enumerate(scenario.terrains):

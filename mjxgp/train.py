@@ -104,17 +104,28 @@ def _manager(folder: Path, writable: bool = True) -> Any:
     (a kill -9 leaves them): a reader must not touch a save in flight of a live run."""
     import orbax.checkpoint as ocp
 
+    extra: dict[str, Any] = {}
+    if jax.process_count() > 1:
+        # each process owns its run folder (see process_share): no cross-host barriers; orbax
+        # then leaves creating the folder to us
+        k = jax.process_index()
+        extra["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
+            primary_host=k, active_processes={k}, barrier_sync_key_prefix=f"process{k}"
+        )
+        if writable:
+            (folder / CHECKPOINT_DIR).mkdir(parents=True, exist_ok=True)
     options = ocp.CheckpointManagerOptions(
         max_to_keep=MAX_TO_KEEP,
-        create=writable,
+        create=writable and not extra,
         cleanup_tmp_directories=writable,
         read_only=not writable,
+        **extra,
     )
     return ocp.CheckpointManager((folder / CHECKPOINT_DIR).absolute(), options=options)
 
 
 def _abstract(tree: Any) -> Any:
-    sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    sharding = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), tree)
 
 
@@ -326,6 +337,31 @@ def prepare_folder(cfg: TrainConfig) -> TrainConfig:
     return dataclasses.replace(cfg, out=str(out))
 
 
+def process_share(cfg: TrainConfig, index: int, count: int) -> TrainConfig:
+    """The part of a multi-host command that process ``index`` of ``count`` runs: its share of
+    the runs (same run indices, hence the same key streams, as on one host), in
+    ``<out>/process<index>``, as an ordinary one-host config (so it resumes on its own)."""
+    if cfg.runs % count:
+        raise ConfigError(f"runs: {cfg.runs} runs do not split evenly over {count} processes")
+    share = cfg.runs // count
+    return dataclasses.replace(
+        cfg,
+        runs=share,
+        first_run=cfg.first_run + index * share,
+        out=str(Path(cfg.out) / f"process{index}"),
+        distributed=C.DistributedConfig(),
+    )
+
+
+def start_distributed(cfg: TrainConfig) -> TrainConfig:
+    """Initialise jax.distributed and return this process's :func:`process_share`."""
+    d = cfg.distributed
+    jax.distributed.initialize(
+        coordinator_address=d.coordinator, num_processes=d.num_processes, process_id=d.process_id
+    )
+    return process_share(cfg, jax.process_index(), jax.process_count())
+
+
 def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) -> Any:
     """Evolve ``cfg`` (validated, ``out`` decided by :func:`prepare_folder`); returns the state.
 
@@ -433,7 +469,10 @@ def main(argv: Sequence[str] | None = None, *, make_evaluate: MakeEvaluate | Non
         print(C.format_help())
         return 0
     try:
-        cfg = prepare_folder(C.load_config(argv))
+        cfg = C.load_config(argv)
+        if cfg.distributed.enabled:
+            cfg = start_distributed(cfg)
+        cfg = prepare_folder(cfg)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -120,3 +120,6 @@ def test_converse_scenario() -> None:
     assert checks.converse_scenario(SCENARIOS["slope_down"]).terrains == ("up",)
     assert checks.converse_scenario(SCENARIOS["flat"]) is None
     assert checks.converse_scenario(SCENARIOS["updown"]) is None
+    assert checks.lower_scenario(SCENARIOS["updown"]).terrains == ("up_low", "down_low")
+    assert checks.lower_scenario(SCENARIOS["slope_down"]).duration_s == 40.0
+    assert checks.lower_scenario(SCENARIOS["flat"]) is None

@@ -43,7 +43,7 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
         assert heading in md
     assert "| run0 c2 |" in md and "disabled feedback" in md and "full slope" in md
     assert "Largest |replayed - stored fitness|" in md
-    assert "Lower slopes: not tested" in md
+    assert "Lower slopes: not applicable" in md
 
 
 def test_report_rejects_bad_arguments(smoke_run) -> None:

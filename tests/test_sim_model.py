@@ -80,6 +80,8 @@ def test_terrain_height_matches_formula(name):
         "up": h * rise(x),
         "down": h * (1 - rise(x)),
         "sine": h * (1 - rise(x) + rise(x - L)),
+        "up_low": h / 2 * rise(x),
+        "down_low": h / 2 * (1 - rise(x)),
     }[name]
     np.testing.assert_allclose(T.height_np(x, name), expected, atol=1e-6)
 

@@ -4,6 +4,7 @@ full-slope tests, the converse slope, and the comparison with the best seed (sec
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -97,13 +98,18 @@ def converse_scenario(scenario: Scenario) -> Scenario | None:
         return None
     if len(scenario.terrains) != 1:
         return None  # an up-and-down run already faces both slopes
-    return Scenario(
-        terrains=(CONVERSE[scenario.terrains[0]],),
-        duration_s=scenario.duration_s,
-        max_forward_m=scenario.max_forward_m,
-        c_fall=scenario.c_fall,
-        c_nan=scenario.c_nan,
-    )
+    return dataclasses.replace(scenario, terrains=(CONVERSE[scenario.terrains[0]],))
+
+
+LOWER = {"up": "up_low", "down": "down_low"}
+"""Terrain swaps of the lower-slope test (section 4.2: specialists also walk smaller slopes)."""
+
+
+def lower_scenario(scenario: Scenario) -> Scenario | None:
+    """The same stages on the lower slopes (:data:`LOWER`), None if no stage is a slope."""
+    if not any(t in LOWER for t in scenario.terrains):
+        return None
+    return dataclasses.replace(scenario, terrains=tuple(LOWER.get(t, t) for t in scenario.terrains))
 
 
 def displacement_rows(solutions: Sequence[Solution], rp: Replay) -> str:

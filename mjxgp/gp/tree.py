@@ -30,7 +30,6 @@ from .tokens import (
     Programs,
 )
 
-_ARITY = jnp.asarray(ARITY)
 _TERMINAL_TABLE = np.asarray(TERMINALS_CLOSED_LOOP, np.int32)
 _FUNCTION_TABLE = np.arange(UNARY_FIRST, UNARY_FIRST + N_FUNCTIONS, dtype=np.int32)
 N_TERM_OPEN = len(TERMINALS_OPEN_LOOP)
@@ -60,7 +59,7 @@ def tree_info(ops: jax.Array) -> TreeInfo:
     pos = jnp.arange(L)
     n = jnp.sum(jnp.cumprod(ops != PAD, axis=-1), axis=-1)
     in_prog = pos < n[..., None]
-    arity = jnp.where(in_prog, _ARITY[jnp.clip(ops, 0, len(ARITY) - 1)], 0)
+    arity = jnp.where(in_prog, jnp.asarray(ARITY)[jnp.clip(ops, 0, len(ARITY) - 1)], 0)
     w = jnp.where(in_prog, 1 - arity, 0)
     P = jnp.concatenate([jnp.zeros((*ops.shape[:-1], 1), w.dtype), jnp.cumsum(w, -1)], -1)
     # mask[i, j]: j <= i and P[j] == P[i+1] - 1
@@ -160,7 +159,7 @@ def random_tree_from_bits(
     func_thresh = (N_FUNCTIONS * 2**24) // (N_FUNCTIONS + n_term)
     funcs = jnp.asarray(_FUNCTION_TABLE)
     terms = jnp.asarray(_TERMINAL_TABLE)
-    arities = _ARITY
+    arities = jnp.asarray(ARITY)
 
     def step(carry, x):
         slots, nopen, t = carry  # slots: depths of open argument slots, top-first

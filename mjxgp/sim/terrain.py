@@ -21,16 +21,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-TERRAINS: tuple[str, ...] = ("flat", "up", "down", "sine")
+TERRAINS: tuple[str, ...] = ("flat", "up", "down", "sine", "up_low", "down_low")
 """Terrain names, in the order of their integer ids.
 
 flat: h = 0.  up: 0, then the raised cosine up to H, then H.  down: H, down to 0, then 0.
 sine: H, down to 0 and back up to H over 2 L (the paper's 80 s "full slope" test).
+up_low, down_low: up and down at LOW_SLOPE_SCALE x H, for the paper's "smaller slopes" test.
 """
 
 SLOPE_HEIGHT = 0.055  # m, H
 SLOPE_LENGTH = 0.5  # m, L (one half-period of the cosine)
 SLOPE_START_X = 0.16  # m: the slope begins 10 cm ahead of the toes (toes at x = 0.06 m)
+LOW_SLOPE_SCALE = 0.5  # the lower slopes: 2.75 cm high, steepest 4.9 degrees
+
+# per terrain id: profile (0 flat, 1 rise, 2 fall, 3 fall then rise) and height scale.
+# numpy, not jnp: importing this module must not start a JAX backend (jax.distributed).
+_PROFILE = np.array([0, 1, 2, 3, 1, 2], np.int32)
+_SCALE = np.array([1.0, 1.0, 1.0, 1.0, LOW_SLOPE_SCALE, LOW_SLOPE_SCALE], np.float32)
 
 
 def terrain_id(name: str) -> int:
@@ -51,10 +58,11 @@ def height(x: jax.Array, terrain: jax.Array | int) -> jax.Array:
     up = _rise(x)
     # sine: down over [x0, x0 + L], then up over [x0 + L, x0 + 2 L]
     sine = 1.0 - _rise(x) + _rise(x - SLOPE_LENGTH)
+    profile = jnp.asarray(_PROFILE)[terrain]
     unit = jnp.select(
-        [terrain == 0, terrain == 1, terrain == 2], [jnp.zeros_like(x), up, 1.0 - up], sine
+        [profile == 0, profile == 1, profile == 2], [jnp.zeros_like(x), up, 1.0 - up], sine
     )
-    return SLOPE_HEIGHT * unit
+    return SLOPE_HEIGHT * jnp.asarray(_SCALE)[terrain] * unit
 
 
 def slope(x: jax.Array, terrain: jax.Array | int) -> jax.Array:
