@@ -14,6 +14,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from mjxgp.analysis import checks, figures, replay
@@ -112,16 +113,24 @@ def build_report(
     if scenario == cfg.scenario:
         err = float(np.max(np.abs(normal.fitness[:n] - stored)))
         how = "in the training's batch layout" if layout else "(training layout unknown)"
+        trained_on = (run.metrics[-1] if run.metrics else {}).get("device", "an unrecorded device")
+        here = jax.local_devices()[0].device_kind
         md.append(
             f"Largest |replayed - stored fitness| over the best individuals, replayed {how}: "
-            f"{err:.2e}."
+            f"{err:.2e}. Trained on {trained_on}, replayed on {here}"
+            + (
+                "."
+                if trained_on == here
+                else " (a different device: its float round-off differs, and a walking robot "
+                "amplifies that, so expect differences of centimetres, mostly lateral)."
+            )
         )
     else:
         md.append("Replay duration differs from the run's: stored fitnesses are not comparable.")
     md += ["", checks.displacement_rows(everyone, normal), ""]
 
     fig = figures.displacement_figure(
-        f"{cfg.exp}", scenario.terrains, everyone, normal.forward, normal.lateral, top
+        f"{cfg.exp}", scenario.terrains, everyone, normal.forward, normal.lateral, top, normal.fell
     )
     figures.save(fig, out / "displacement.png")
     md += [

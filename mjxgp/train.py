@@ -232,6 +232,8 @@ class _Logs:
         from tensorboardX import SummaryWriter
 
         self.cfg, self.folder = cfg, folder
+        # replays repeat stored fitnesses bit for bit only on the same kind of device
+        self.device = jax.local_devices()[0].device_kind
         for name in ("best.jsonl", "metrics.jsonl"):
             _truncate_jsonl(folder / name, start)
         self.writers = {
@@ -268,7 +270,8 @@ class _Logs:
                     for k, v in stats.items():
                         w.add_scalar(k, v, g)
                     head = {"generation": g, "run": run, "controller": c}
-                    fm.write(json.dumps({**head, **stats, "seconds": seconds}) + "\n")
+                    rec = {**head, **stats, "seconds": seconds, "device": self.device}
+                    fm.write(json.dumps(rec) + "\n")
                     best = {
                         **head,
                         "fitness": float(m.best[r, ci]),

@@ -110,11 +110,13 @@ def displacement_figure(
     forward: np.ndarray,
     lateral: np.ndarray,
     highlight: int | None = None,
+    fell: np.ndarray | None = None,
 ) -> Figure:
     """Fig. 3/7: lateral (horizontal) vs forward (vertical) displacement per stage.
 
     solutions: N individuals (controller 0 = seed); forward, lateral f[N, S] (m); highlight:
-    index of the solution to circle and name.
+    index of the solution to circle and name; fell: bool[N, S], falls crossed out (their
+    displacement is the one at the fall).
     """
     n = len(stage_names)
     fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.5), squeeze=False)
@@ -126,6 +128,11 @@ def displacement_figure(
             sel = ctrl == c
             if sel.any():
                 ax.scatter(lateral[sel, st], forward[sel, st], **style, ec="k", lw=0.4)
+        if fell is not None and fell[:, st].any():
+            down = fell[:, st]
+            ax.scatter(
+                lateral[down, st], forward[down, st], marker="x", color="r", s=90, label="fell"
+            )
         if highlight is not None:
             ax.scatter(
                 lateral[highlight, st],
