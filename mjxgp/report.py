@@ -188,38 +188,37 @@ def build_report(
         "",
     ]
 
-    # --- slope specialists: converse slope, lower slopes
+    # --- slope specialists: converse slope, lower slopes (section 4.2)
     md += ["## Converse and lower slopes", ""]
-    conv = checks.converse_scenario(cfg.scenario)
-    if conv is not None:
-        conv = replay.with_duration(conv, replay_s)
-        say(f"replaying {len(sols)} best individuals on the converse slope {conv.terrains}")
-        rc = replay.replay_solutions(sols, conv, cfg.sim, cfg.gp)
+    tests = (
+        (
+            "converse slope",
+            checks.converse_scenario(cfg.scenario),
+            "the paper's solutions all fell",
+            "not a single-slope run",
+        ),
+        (
+            "lower slopes",
+            checks.lower_scenario(cfg.scenario),
+            f"{LOW_SLOPE_SCALE:g} x the height, {LOW_SLOPE_SCALE * SLOPE_HEIGHT * 100:.2f} cm; "
+            "the paper's solutions all walked them",
+            "no slope in the run's scenario",
+        ),
+    )
+    for name, sc, paper, why_not in tests:
+        if sc is None:
+            md += [f"{name.capitalize()}: not applicable ({why_not}).", ""]
+            continue
+        sc = replay.with_duration(sc, replay_s)
+        say(f"replaying {len(sols)} best individuals on the {name} {list(sc.terrains)}")
+        rp = replay.replay_solutions(sols, sc, cfg.sim, cfg.gp)
         md += [
-            f"Evolved on {cfg.scenario.terrains[0]}, replayed on {conv.terrains[0]} "
-            f"(section 4.2; the paper's solutions all fell):",
+            f"{name.capitalize()}: evolved on {list(cfg.scenario.terrains)}, replayed on "
+            f"{list(sc.terrains)} ({paper}):",
             "",
-            checks.displacement_rows(sols, rc),
+            checks.displacement_rows(sols, rp),
             "",
         ]
-    else:
-        md.append("Converse slope: not applicable (not a single-slope run).")
-    md.append("")
-    low = checks.lower_scenario(cfg.scenario)
-    if low is not None:
-        low = replay.with_duration(low, replay_s)
-        say(f"replaying {len(sols)} best individuals on the lower slopes {list(low.terrains)}")
-        rl = replay.replay_solutions(sols, low, cfg.sim, cfg.gp)
-        md += [
-            f"The same stages on slopes of {LOW_SLOPE_SCALE:g} x the height "
-            f"({LOW_SLOPE_SCALE * SLOPE_HEIGHT * 100:.2f} cm; the paper's solutions all walked "
-            "lower slopes):",
-            "",
-            checks.displacement_rows(sols, rl),
-            "",
-        ]
-    else:
-        md += ["Lower slopes: not applicable (no slope in the run's scenario).", ""]
 
     # --- flat ground: comparison with the best seed (the paper's 360% / 43%)
     if cfg.scenario.terrains == ("flat",):
