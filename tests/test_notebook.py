@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
 
 import nbformat
@@ -17,21 +19,22 @@ def test_notebook_is_stored_without_outputs() -> None:
             assert not c.outputs and c.execution_count is None
 
 
-def test_notebook_executes_against_smoke_run(smoke_run, monkeypatch) -> None:
-    from jupyter_client.kernelspec import find_kernel_specs
-
-    if "python3" not in find_kernel_specs():
-        # register the venv's own kernel (ipykernel) for this user, then use it
-        from ipykernel.kernelspec import install
-
-        install(user=True, kernel_name="python3")
+def test_notebook_executes_against_smoke_run(smoke_run, monkeypatch, tmp_path) -> None:
+    # a kernel of this very interpreter, found through JUPYTER_PATH: whatever kernels the user
+    # has installed, the notebook runs against the mjxgp under test (and nothing is installed)
+    spec = tmp_path / "kernels" / "mjxgp-test"
+    spec.mkdir(parents=True)
+    argv = [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"]
+    kernel = {"argv": argv, "display_name": "mjxgp (tests)", "language": "python"}
+    (spec / "kernel.json").write_text(json.dumps(kernel))
+    monkeypatch.setenv("JUPYTER_PATH", str(tmp_path))
     monkeypatch.setenv("MJXGP_RUN", str(smoke_run))
     monkeypatch.setenv("MJXGP_REPLAY_S", "1.0")
     nb = nbformat.read(NOTEBOOK, as_version=4)
     client = NotebookClient(
         nb,
         timeout=600,
-        kernel_name="python3",
+        kernel_name="mjxgp-test",
         resources={"metadata": {"path": str(NOTEBOOK.parent)}},
     )
     client.execute()  # the kernel inherits MJXGP_RUN from this process
