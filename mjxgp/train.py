@@ -124,7 +124,8 @@ def _manager(folder: Path, writable: bool = True) -> Any:
     return ocp.CheckpointManager((folder / CHECKPOINT_DIR).absolute(), options=options)
 
 
-def _abstract(tree: Any) -> Any:
+def abstract_like(tree: Any) -> Any:
+    """ShapeDtypeStructs of ``tree`` on this process's first device: what a restore targets."""
     sharding = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), tree)
 
@@ -156,7 +157,7 @@ def restore_latest(
             got = mngr.restore(
                 s,
                 args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(_abstract(like)), meta=ocp.args.JsonRestore()
+                    state=ocp.args.StandardRestore(abstract_like(like)), meta=ocp.args.JsonRestore()
                 ),
             )
             tree, meta = got["state"], dict(got["meta"])

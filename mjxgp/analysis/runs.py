@@ -134,14 +134,11 @@ def restore_state(
         raise ValueError(f"{folder}: no checkpoint for generation {generation}; have {steps}")
     mngr = ocp.CheckpointManager((folder / train.CHECKPOINT_DIR).absolute())
     try:
-        sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-        abstract = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), like
-        )
         got = mngr.restore(
             generation,
             args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()
+                state=ocp.args.StandardRestore(train.abstract_like(like)),
+                meta=ocp.args.JsonRestore(),
             ),
         )
     finally:
