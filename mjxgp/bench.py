@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import platform
 import statistics
@@ -31,7 +32,7 @@ import mujoco.rollout
 import numpy as np
 
 from mjxgp.config import ConfigError, apply, parse_overrides, settings, type_name
-from mjxgp.gp import GPConfig, init_population, lower, next_generation, parse_population
+from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation, parse_population
 from mjxgp.gp.bench import interpreter_throughput
 from mjxgp.sim import SCENARIOS, SimConfig, gait, gp_rhs, make_evaluator
 from mjxgp.sim.cpg import controller_step, initial_z
@@ -39,7 +40,7 @@ from mjxgp.sim.model import robot_index
 from mjxgp.sim.physics import build_model, initial_data
 from mjxgp.sim.rollout import lowered_rhs
 
-PARTS = ("mjx", "c", "interpreter", "variation", "breakdown", "scaling")
+PARTS = ("mjx", "c", "interpreter", "variation", "breakdown", "scaling", "fidelity")
 DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
 
 
@@ -53,6 +54,11 @@ class BenchConfig:
     # scaling: per-step latency of the MJX evaluation against the number of worlds
     scaling_populations: tuple[int, ...] = (8, 64, 512, 2048, 8192)
     c_threads: int = 0  # 0: every CPU core
+    # fidelity: the MuJoCo C settings `sim` is checked against (a fine step, a converged solver)
+    reference: SimConfig = SimConfig(timestep=0.001, iterations=100, ls_iterations=50)
+    # a run folder: take the population of its newest checkpoint (first run, controller 1)
+    # instead of the seeds and random individuals
+    population_from: str = ""
     seed: int = 0
     out: str = "bench.json"
     sim: SimConfig = SimConfig()
@@ -89,13 +95,42 @@ def timed(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
 
 
 def population(cfg: BenchConfig) -> Any:
-    """Controller-1 population as the main job makes it: the seeds, then ramped half-and-half."""
+    """Controller-1 population as the main job makes it: the seeds, then ramped half-and-half;
+    or the first `cfg.population` individuals of a run's newest checkpoint (`population_from`).
+    """
+    if cfg.population_from:
+        return run_population(cfg)
     seeds = parse_population(gait.seed_texts(min(10, cfg.population)), cfg.gp, sensors=False)
     return init_population(jax.random.PRNGKey(cfg.seed), cfg.gp, cfg.population, False, seeds)
 
 
+def run_population(cfg: BenchConfig) -> Any:
+    """Programs[population, 4, L] of the first run's controller-1 population in the newest
+    checkpoint of the run folder `cfg.population_from`."""
+    from mjxgp.analysis.runs import load_config, restore_state
+
+    folder = Path(cfg.population_from)
+    run_cfg = load_config(folder)
+    if 1 not in run_cfg.controllers:
+        raise ValueError(f"population_from: {folder} evolved no controller 1 (open loop)")
+    got = restore_state(folder, run_cfg)
+    if got is None:
+        raise ValueError(f"population_from: {folder} has no usable checkpoint")
+    tree, _ = got
+    ci = run_cfg.controllers.index(1)
+    ops, consts = (np.asarray(tree["programs"][k][0, ci]) for k in ("ops", "consts"))
+    if ops.shape[-1] != cfg.gp.length:
+        raise ValueError(
+            f"population_from: programs of {ops.shape[-1]} tokens, gp.length is {cfg.gp.length}"
+        )
+    if cfg.population > ops.shape[0]:
+        raise ValueError(f"population: {cfg.population} > the run's {ops.shape[0]} individuals")
+    return Programs(jnp.asarray(ops[: cfg.population]), jnp.asarray(consts[: cfg.population]))
+
+
 def open_loop_controls(programs: Any, steps: int, sim: SimConfig, gp: GPConfig) -> np.ndarray:
-    """f64[N, steps * n_sub, nu] servo commands of open-loop programs, per physics step."""
+    """f64[N, steps, nu] servo commands of open-loop programs, one row per control period
+    (repeat each row `sim.n_substeps` times for MuJoCo C's per-physics-step controls)."""
     m = build_model(sim)
     idx = robot_index(m)
     cpg = sim.cpg
@@ -117,49 +152,146 @@ def open_loop_controls(programs: Any, steps: int, sim: SimConfig, gp: GPConfig) 
     q = np.asarray(run(programs), np.float64)  # [N, steps, 2, 6]
     ctrl = np.zeros((q.shape[0], steps, m.nu))
     ctrl[:, :, idx.leg_ctrl.ravel()] = q.reshape(q.shape[0], steps, -1)
-    return np.repeat(ctrl, sim.n_substeps(m), axis=1)
+    return ctrl
 
 
-def bench_c(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
-    sc = SCENARIOS[cfg.scenario]
-    if any(t != "flat" for t in sc.terrains):
-        return {"skipped": "the C baseline runs open loop on flat ground only"}
-    m = build_model(cfg.sim)
-    steps = round(horizon / cfg.sim.cpg.control_dt)
-    ctrl = open_loop_controls(programs, steps, cfg.sim, cfg.gp)
-    d0 = initial_data(m, "flat", cfg.sim.cpg)
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    state0 = np.zeros(mujoco.mj_stateSize(m, spec))
-    mujoco.mj_getState(m, d0, state0, spec)
-    threads = cfg.c_threads or os.cpu_count() or 1
-    datas = [mujoco.MjData(m) for _ in range(threads)]
-    for d in datas:  # the flat ground's contact planes stay where the start state put them
-        d.mocap_pos[:] = d0.mocap_pos
-        d.mocap_quat[:] = d0.mocap_quat
-    n, nstep = ctrl.shape[0], ctrl.shape[1]
-    state = np.zeros((n, nstep, state0.size))
-    sens = np.zeros((n, nstep, m.nsensordata))
+class _CPool:
+    """MuJoCo C worlds on flat ground for `mujoco.rollout`: one MjData per thread, the start
+    state as a FULLPHYSICS state vector."""
 
-    def run():
+    def __init__(self, sim: SimConfig, threads: int) -> None:
+        self.m = build_model(sim)
+        d0 = initial_data(self.m, "flat", sim.cpg)
+        self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.state0 = np.zeros(mujoco.mj_stateSize(self.m, self.spec))
+        mujoco.mj_getState(self.m, d0, self.state0, self.spec)
+        self.threads = threads or os.cpu_count() or 1
+        self.datas = [mujoco.MjData(self.m) for _ in range(self.threads)]
+        for d in self.datas:  # the flat ground's contact planes stay where the start put them
+            d.mocap_pos[:] = d0.mocap_pos
+            d.mocap_quat[:] = d0.mocap_quat
+
+    def rollout(self, ctrl: np.ndarray, state: np.ndarray, sens: np.ndarray) -> None:
+        """ctrl f64[n, T, nu] per physics step; fills state f64[n, T, nstate] and sens."""
         mujoco.rollout.rollout(
-            m,
-            datas,
-            np.tile(state0, (n, 1)),
+            self.m,
+            self.datas,
+            np.tile(self.state0, (ctrl.shape[0], 1)),
             ctrl,
             state=state,
             sensordata=sens,
             persistent_pool=True,
         )
 
-    t = timed(run, cfg.repeats)
-    qx = 1  # a FULLPHYSICS state is [time, qpos, qvel, ...]; the torso's x is qpos[0]
+
+# A FULLPHYSICS state is [time, qpos, qvel, ...]; the torso is the free root body, so its
+# position is qpos[0:3] and its orientation quaternion (w, x, y, z) qpos[3:7].
+_TORSO_POS = slice(1, 4)
+_TORSO_QUAT = slice(4, 8)
+
+
+def bench_c(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
+    sc = SCENARIOS[cfg.scenario]
+    if any(t != "flat" for t in sc.terrains):
+        return {"skipped": "the C baseline runs open loop on flat ground only"}
+    pool = _CPool(cfg.sim, cfg.c_threads)
+    steps = round(horizon / cfg.sim.cpg.control_dt)
+    ctrl = open_loop_controls(programs, steps, cfg.sim, cfg.gp)
+    ctrl = np.repeat(ctrl, cfg.sim.n_substeps(pool.m), axis=1)
+    n, nstep = ctrl.shape[0], ctrl.shape[1]
+    state = np.zeros((n, nstep, pool.state0.size))
+    sens = np.zeros((n, nstep, pool.m.nsensordata))
+    t = timed(lambda: pool.rollout(ctrl, state, sens), cfg.repeats)
+    qx = _TORSO_POS.start
     t.update(
-        threads=threads,
+        threads=pool.threads,
         physics_steps_per_s=n * nstep / t["median_s"],
         sim_seconds_per_s=n * horizon / t["median_s"],
-        seed_forward_m=float(state[0, -1, qx] - state0[qx]),
+        seed_forward_m=float(state[0, -1, qx] - pool.state0[qx]),
     )
     return t
+
+
+def c_outcomes(
+    programs: Any, horizon: float, sim: SimConfig, gp: GPConfig, threads: int = 0, chunk: int = 16
+) -> dict[str, np.ndarray]:
+    """Open-loop programs on flat ground in MuJoCo C under `sim`, scored as MJX scores them:
+    f64[N] forward and lateral torso displacement (m), frozen at a fall, and bool[N] fell
+    (SimConfig's fall rule, checked at every physics step). `chunk` individuals at a time
+    bound the memory of the recorded states."""
+    pool = _CPool(sim, threads)
+    steps = round(horizon / sim.cpg.control_dt)
+    commands = open_loop_controls(programs, steps, sim, gp)
+    n_sub = sim.n_substeps(pool.m)
+    cos_tilt = math.cos(math.radians(sim.fall_tilt_deg))
+    x0 = pool.state0[_TORSO_POS]
+    out: dict[str, list[np.ndarray]] = {"forward": [], "lateral": [], "fell": []}
+    for lo in range(0, commands.shape[0], chunk):
+        ctrl = np.repeat(commands[lo : lo + chunk], n_sub, axis=1)
+        state = np.zeros((ctrl.shape[0], ctrl.shape[1], pool.state0.size))
+        sens = np.zeros((ctrl.shape[0], ctrl.shape[1], pool.m.nsensordata))
+        pool.rollout(ctrl, state, sens)
+        pos, quat = state[..., _TORSO_POS], state[..., _TORSO_QUAT]
+        up_z = 1 - 2 * (quat[..., 1] ** 2 + quat[..., 2] ** 2)  # flat ground: height 0
+        down = (pos[..., 2] < sim.fall_height) | (up_z < cos_tilt) | ~np.isfinite(pos[..., 2])
+        fell = down.any(axis=1)
+        end = np.where(fell, down.argmax(axis=1), state.shape[1] - 1)
+        last = pos[np.arange(pos.shape[0]), end]
+        out["forward"].append(last[:, 0] - x0[0])
+        out["lateral"].append(last[:, 1] - x0[1])
+        out["fell"].append(fell)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    return np.argsort(np.argsort(x, kind="stable"), kind="stable").astype(np.float64)
+
+
+def bench_fidelity(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
+    """Does `cfg.sim` (a speed setting) simulate the same robot as `cfg.reference` (a fine
+    timestep, converged solver) in MuJoCo C? The population in MJX under `cfg.sim` and in
+    MuJoCo C under both; compared over the individuals that are valid (no v_nan) in MJX:
+    forward displacement error (m), fall agreement, and the Spearman rank correlation of
+    eq.-8 fitness (what selection sees)."""
+    sc = SCENARIOS[cfg.scenario]
+    if any(t != "flat" for t in sc.terrains):
+        return {"skipped": "the fidelity check runs open loop on flat ground only"}
+    sc = dataclasses.replace(sc, duration_s=horizon)
+    r = make_evaluator(sc, cfg.sim, gp=cfg.gp)(programs)
+    valid = ~np.asarray(r.invalid)
+    sims = {
+        "mjx": {
+            "forward": np.asarray(r.forward[:, 0], np.float64),
+            "lateral": np.asarray(r.lateral[:, 0], np.float64),
+            "fell": np.asarray(r.fell[:, 0]),
+        }
+    }
+    chosen = jax.tree.map(lambda a: a[np.flatnonzero(valid)], programs)
+    for name, sim in (("c", cfg.sim), ("c_reference", cfg.reference)):
+        print(f"[bench] fidelity: MuJoCo C, {name}, {int(valid.sum())} individuals", flush=True)
+        sims[name] = c_outcomes(chosen, horizon, sim, cfg.gp, cfg.c_threads)
+    sims["mjx"] = {k: v[valid] for k, v in sims["mjx"].items()}
+
+    def score(o):
+        return o["forward"] - np.abs(o["lateral"]) - sc.c_fall * o["fell"]
+
+    ref = sims["c_reference"]
+    out: dict[str, Any] = {"valid": int(valid.sum()), "population": int(valid.size)}
+    for name in ("mjx", "c"):
+        o = sims[name]
+        err = np.abs(o["forward"] - ref["forward"])
+        out[name] = {
+            "median_abs_forward_error_m": float(np.median(err)) if err.size else float("nan"),
+            "p90_abs_forward_error_m": float(np.quantile(err, 0.9)) if err.size else float("nan"),
+            "same_fall": float(np.mean(o["fell"] == ref["fell"])) if err.size else float("nan"),
+            "fitness_rank_correlation": float(
+                np.corrcoef(_ranks(score(o)), _ranks(score(ref)))[0, 1]
+            )
+            if err.size > 1
+            else float("nan"),
+        }
+    out["reference_falls"] = float(np.mean(ref["fell"])) if ref["fell"].size else float("nan")
+    return out
 
 
 def bench_mjx(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
@@ -292,6 +424,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             out["breakdown"] = bench_breakdown(cfg, programs, horizon)
         elif part == "scaling":
             out["scaling"] = bench_scaling(cfg, horizon)
+        elif part == "fidelity":
+            out["fidelity"] = bench_fidelity(cfg, programs, horizon)
     if "mjx" in out and "median_s" in out.get("c", {}):
         out["mjx_over_c"] = out["mjx"]["sim_seconds_per_s"] / out["c"]["sim_seconds_per_s"]
     return out
@@ -343,6 +477,21 @@ def table(res: dict[str, Any]) -> str:
             lines.append(
                 f"scaling {r['worlds']:>6} worlds: {r['step_latency_ms']:8.3f} ms/step "
                 f"{r['physics_steps_per_s']:>12.0f} steps/s"
+            )
+    if "fidelity" in res and "valid" in res["fidelity"]:
+        r, ref = res["fidelity"], res["config"]["reference"]
+        lines.append(
+            f"fidelity against MuJoCo C at timestep {ref['timestep']} s, iterations "
+            f"{ref['iterations']}/{ref['ls_iterations']}; {r['valid']} valid of "
+            f"{r['population']}, reference falls {100 * r['reference_falls']:.0f} %:"
+        )
+        for name in ("mjx", "c"):
+            f = r[name]
+            lines.append(
+                f"  {name:<4} |d forward| median {f['median_abs_forward_error_m']:.3f} m, "
+                f"p90 {f['p90_abs_forward_error_m']:.3f} m; same fall "
+                f"{100 * f['same_fall']:.0f} %; fitness rank correlation "
+                f"{f['fitness_rank_correlation']:.3f}"
             )
     if "mjx_over_c" in res:
         lines.append(f"MJX / MuJoCo C throughput: {res['mjx_over_c']:.2f}x")

@@ -1,0 +1,47 @@
+"""The benchmark command's own logic: settings, the run-population loader and the fidelity
+check's MuJoCo C path (timings themselves are never asserted)."""
+
+import numpy as np
+import pytest
+
+from mjxgp import bench
+from mjxgp.sim import SimConfig
+from mjxgp.sim.cpg import CPGConfig
+
+
+def test_bad_settings_are_named(capsys) -> None:
+    assert bench.main(["parts=[mjx,nope]"]) == 2
+    assert "parts: unknown ['nope']" in capsys.readouterr().err
+    assert bench.main(["population=0"]) == 2
+    cfg = bench.BenchConfig(population_from="/nonexistent/run")
+    with pytest.raises(FileNotFoundError):
+        bench.population(cfg)
+
+
+def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
+    """With the reference equal to the simulated setting, MuJoCo C must match itself exactly
+    and MJX must agree with it: this checks the state indexing and fall rule of the C path."""
+    sim = SimConfig(cpg=CPGConfig(ramp_s=0.5))  # the smoke run's short ramp, so it moves
+    cfg = bench.BenchConfig(
+        population=8,
+        horizon_s=1.0,
+        parts=("fidelity",),
+        population_from=str(smoke_run),
+        sim=sim,
+        reference=sim,
+        out=str(tmp_path / "b.json"),
+    )
+    progs = bench.population(cfg)
+    assert progs.ops.shape == (8, 4, cfg.gp.length)
+    with pytest.raises(ValueError, match="population: 9 > the run's 8"):
+        bench.population(bench.BenchConfig(population=9, population_from=str(smoke_run)))
+
+    res = bench.run(cfg)["fidelity"]
+    assert res["valid"] >= 1
+    assert res["c"]["median_abs_forward_error_m"] == 0.0
+    assert res["c"]["same_fall"] == 1.0
+    assert res["mjx"]["p90_abs_forward_error_m"] < 0.01
+    assert res["mjx"]["same_fall"] == 1.0
+
+    c = bench.c_outcomes(progs, 1.0, sim, cfg.gp)
+    assert np.max(np.abs(c["forward"])) > 0.005  # it moved, so the agreement means something
