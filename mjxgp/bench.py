@@ -56,8 +56,8 @@ class BenchConfig:
     c_threads: int = 0  # 0: every CPU core
     # fidelity: the MuJoCo C settings `sim` is checked against (a fine step, a converged solver)
     reference: SimConfig = SimConfig(timestep=0.001, iterations=100, ls_iterations=50)
-    # a run folder: take the population of its newest checkpoint (first run, controller 1)
-    # instead of the seeds and random individuals
+    # instead of the seeds and random individuals: a run folder (the population of its newest
+    # checkpoint) or a run's best.jsonl (every generation's best); first run, controller 1
     population_from: str = ""
     seed: int = 0
     out: str = "bench.json"
@@ -105,27 +105,38 @@ def population(cfg: BenchConfig) -> Any:
 
 
 def run_population(cfg: BenchConfig) -> Any:
-    """Programs[population, 4, L] of the first run's controller-1 population in the newest
-    checkpoint of the run folder `cfg.population_from`."""
-    from mjxgp.analysis.runs import load_config, restore_state
+    """Programs[population, 4, L] from `cfg.population_from`, controller 1 of the first run:
+    a run folder gives the population of its newest checkpoint; a run's best.jsonl gives the
+    best individual of every generation (the controllers selection kept), parsed from their
+    infix text."""
+    from mjxgp.analysis.runs import load_config, read_jsonl, restore_state
 
-    folder = Path(cfg.population_from)
-    run_cfg = load_config(folder)
-    if 1 not in run_cfg.controllers:
-        raise ValueError(f"population_from: {folder} evolved no controller 1 (open loop)")
-    got = restore_state(folder, run_cfg)
-    if got is None:
-        raise ValueError(f"population_from: {folder} has no usable checkpoint")
-    tree, _ = got
-    ci = run_cfg.controllers.index(1)
-    ops, consts = (np.asarray(tree["programs"][k][0, ci]) for k in ("ops", "consts"))
-    if ops.shape[-1] != cfg.gp.length:
+    src = Path(cfg.population_from)
+    if src.suffix == ".jsonl":
+        best = [b for b in read_jsonl(src) if b["controller"] == 1]
+        if not best:
+            raise ValueError(f"population_from: {src} holds no controller-1 individual")
+        first = min(b["run"] for b in best)
+        texts = [b["infix"] for b in best if b["run"] == first]
+        progs = parse_population(texts, cfg.gp, sensors=False)
+    else:
+        run_cfg = load_config(src)
+        if 1 not in run_cfg.controllers:
+            raise ValueError(f"population_from: {src} evolved no controller 1 (open loop)")
+        got = restore_state(src, run_cfg)
+        if got is None:
+            raise ValueError(f"population_from: {src} has no usable checkpoint")
+        ci = run_cfg.controllers.index(1)
+        progs = Programs(*(jnp.asarray(got[0]["programs"][k][0, ci]) for k in ("ops", "consts")))
+    if progs.ops.shape[-1] != cfg.gp.length:
         raise ValueError(
-            f"population_from: programs of {ops.shape[-1]} tokens, gp.length is {cfg.gp.length}"
+            f"population_from: programs of {progs.ops.shape[-1]} tokens, "
+            f"gp.length is {cfg.gp.length}"
         )
-    if cfg.population > ops.shape[0]:
-        raise ValueError(f"population: {cfg.population} > the run's {ops.shape[0]} individuals")
-    return Programs(jnp.asarray(ops[: cfg.population]), jnp.asarray(consts[: cfg.population]))
+    n = progs.ops.shape[0]
+    if cfg.population > n:
+        raise ValueError(f"population: {cfg.population} > the {n} individuals of {src}")
+    return jax.tree.map(lambda a: a[: cfg.population], progs)
 
 
 def open_loop_controls(programs: Any, steps: int, sim: SimConfig, gp: GPConfig) -> np.ndarray:
@@ -291,6 +302,10 @@ def bench_fidelity(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
             else float("nan"),
         }
     out["reference_falls"] = float(np.mean(ref["fell"])) if ref["fell"].size else float("nan")
+    out["valid_index"] = np.flatnonzero(valid).tolist()
+    out["outcomes"] = {  # per valid individual, for plots and closer looks
+        name: {k: v.tolist() for k, v in o.items()} for name, o in sims.items()
+    }
     return out
 
 

@@ -33,8 +33,12 @@ def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
     )
     progs = bench.population(cfg)
     assert progs.ops.shape == (8, 4, cfg.gp.length)
-    with pytest.raises(ValueError, match="population: 9 > the run's 8"):
+    with pytest.raises(ValueError, match="population: 9 > the 8 individuals"):
         bench.population(bench.BenchConfig(population=9, population_from=str(smoke_run)))
+    best = bench.population(
+        bench.BenchConfig(population=3, population_from=str(smoke_run / "best.jsonl"))
+    )
+    assert best.ops.shape == (3, 4, cfg.gp.length)
 
     res = bench.run(cfg)["fidelity"]
     assert res["valid"] >= 1
