@@ -96,7 +96,7 @@ def timed(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
 
 def population(cfg: BenchConfig) -> Any:
     """Controller-1 population as the main job makes it: the seeds, then ramped half-and-half;
-    or the first `cfg.population` individuals of a run's newest checkpoint (`population_from`).
+    or the first `cfg.population` individuals of a run (`population_from`, see run_population).
     """
     if cfg.population_from:
         return run_population(cfg)
