@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import platform
 import statistics
@@ -36,9 +35,11 @@ from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation
 from mjxgp.gp.bench import interpreter_throughput
 from mjxgp.sim import SCENARIOS, SimConfig, gait, gp_rhs, make_evaluator
 from mjxgp.sim.cpg import controller_step, initial_z
+from mjxgp.sim.fitness import fitness
 from mjxgp.sim.model import robot_index
-from mjxgp.sim.physics import build_model, initial_data
+from mjxgp.sim.physics import build_model, fallen, initial_data
 from mjxgp.sim.rollout import lowered_rhs
+from mjxgp.sim.terrain import terrain_id
 
 PARTS = ("mjx", "c", "interpreter", "variation", "breakdown", "scaling", "fidelity")
 DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
@@ -234,7 +235,6 @@ def c_outcomes(
     steps = round(horizon / sim.cpg.control_dt)
     commands = open_loop_controls(programs, steps, sim, gp)
     n_sub = sim.n_substeps(pool.m)
-    cos_tilt = math.cos(math.radians(sim.fall_tilt_deg))
     x0 = pool.state0[_TORSO_POS]
     out: dict[str, list[np.ndarray]] = {"forward": [], "lateral": [], "fell": []}
     for lo in range(0, commands.shape[0], chunk):
@@ -243,8 +243,9 @@ def c_outcomes(
         sens = np.zeros((ctrl.shape[0], ctrl.shape[1], pool.m.nsensordata))
         pool.rollout(ctrl, state, sens)
         pos, quat = state[..., _TORSO_POS], state[..., _TORSO_QUAT]
-        up_z = 1 - 2 * (quat[..., 1] ** 2 + quat[..., 2] ** 2)  # flat ground: height 0
-        down = (pos[..., 2] < sim.fall_height) | (up_z < cos_tilt) | ~np.isfinite(pos[..., 2])
+        up_z = 1 - 2 * (quat[..., 1] ** 2 + quat[..., 2] ** 2)  # the torso's xmat[2, 2]
+        down = np.asarray(fallen(np.moveaxis(pos, -1, 0), up_z, terrain_id("flat"), sim))
+        down = down | ~np.isfinite(pos[..., 2])
         fell = down.any(axis=1)
         end = np.where(fell, down.argmax(axis=1), state.shape[1] - 1)
         last = pos[np.arange(pos.shape[0]), end]
@@ -270,38 +271,44 @@ def bench_fidelity(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
     sc = dataclasses.replace(sc, duration_s=horizon)
     r = make_evaluator(sc, cfg.sim, gp=cfg.gp)(programs)
     valid = ~np.asarray(r.invalid)
+    n_valid = int(valid.sum())
+    if n_valid < 2:
+        return {"skipped": f"{n_valid} valid individuals: too few to compare"}
     sims = {
         "mjx": {
-            "forward": np.asarray(r.forward[:, 0], np.float64),
-            "lateral": np.asarray(r.lateral[:, 0], np.float64),
-            "fell": np.asarray(r.fell[:, 0]),
+            "forward": np.asarray(r.forward[valid, 0], np.float64),
+            "lateral": np.asarray(r.lateral[valid, 0], np.float64),
+            "fell": np.asarray(r.fell[valid, 0]),
         }
     }
     chosen = jax.tree.map(lambda a: a[np.flatnonzero(valid)], programs)
     for name, sim in (("c", cfg.sim), ("c_reference", cfg.reference)):
-        print(f"[bench] fidelity: MuJoCo C, {name}, {int(valid.sum())} individuals", flush=True)
+        print(f"[bench] fidelity: MuJoCo C, {name}, {n_valid} individuals", flush=True)
         sims[name] = c_outcomes(chosen, horizon, sim, cfg.gp, cfg.c_threads)
-    sims["mjx"] = {k: v[valid] for k, v in sims["mjx"].items()}
 
-    def score(o):
-        return o["forward"] - np.abs(o["lateral"]) - sc.c_fall * o["fell"]
+    def score(o):  # eq. 8 of the one stage; every individual compared is valid
+        f = fitness(
+            *(o[k][:, None] for k in ("forward", "lateral", "fell")),
+            np.zeros(n_valid, bool),
+            sc.c_fall,
+            sc.c_nan,
+        )
+        return np.asarray(f)
 
     ref = sims["c_reference"]
-    out: dict[str, Any] = {"valid": int(valid.sum()), "population": int(valid.size)}
+    out: dict[str, Any] = {"valid": n_valid, "population": int(valid.size)}
     for name in ("mjx", "c"):
         o = sims[name]
         err = np.abs(o["forward"] - ref["forward"])
         out[name] = {
-            "median_abs_forward_error_m": float(np.median(err)) if err.size else float("nan"),
-            "p90_abs_forward_error_m": float(np.quantile(err, 0.9)) if err.size else float("nan"),
-            "same_fall": float(np.mean(o["fell"] == ref["fell"])) if err.size else float("nan"),
+            "median_abs_forward_error_m": float(np.median(err)),
+            "p90_abs_forward_error_m": float(np.quantile(err, 0.9)),
+            "same_fall": float(np.mean(o["fell"] == ref["fell"])),
             "fitness_rank_correlation": float(
                 np.corrcoef(_ranks(score(o)), _ranks(score(ref)))[0, 1]
-            )
-            if err.size > 1
-            else float("nan"),
+            ),
         }
-    out["reference_falls"] = float(np.mean(ref["fell"])) if ref["fell"].size else float("nan")
+    out["reference_falls"] = float(np.mean(ref["fell"]))
     out["valid_index"] = np.flatnonzero(valid).tolist()
     out["outcomes"] = {  # per valid individual, for plots and closer looks
         name: {k: v.tolist() for k, v in o.items()} for name, o in sims.items()
