@@ -33,10 +33,9 @@ import numpy as np
 from mjxgp.config import ConfigError, apply, parse_overrides, settings, type_name
 from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation, parse_population
 from mjxgp.gp.bench import interpreter_throughput
-from mjxgp.sim import SCENARIOS, SimConfig, gait, gp_rhs, make_evaluator
-from mjxgp.sim.cpg import controller_step, initial_z
+from mjxgp.sim import SCENARIOS, SimConfig, gait, make_evaluator
 from mjxgp.sim.fitness import fitness
-from mjxgp.sim.model import robot_index
+from mjxgp.sim.openloop import open_loop_controls
 from mjxgp.sim.physics import build_model, fallen, initial_data
 from mjxgp.sim.rollout import lowered_rhs
 from mjxgp.sim.terrain import terrain_id
@@ -138,33 +137,6 @@ def run_population(cfg: BenchConfig) -> Any:
     if cfg.population > n:
         raise ValueError(f"population: {cfg.population} > the {n} individuals of {src}")
     return jax.tree.map(lambda a: a[: cfg.population], progs)
-
-
-def open_loop_controls(programs: Any, steps: int, sim: SimConfig, gp: GPConfig) -> np.ndarray:
-    """f64[N, steps, nu] servo commands of open-loop programs, one row per control period
-    (repeat each row `sim.n_substeps` times for MuJoCo C's per-physics-step controls)."""
-    m = build_model(sim)
-    idx = robot_index(m)
-    cpg = sim.cpg
-    leg_range = jnp.asarray(idx.leg_range, jnp.float32)
-    rhs = lambda p, x: gp_rhs(p, x, gp)  # noqa: E731
-
-    @jax.jit
-    def run(progs):
-        def one(p):
-            def body(z, k):
-                t = k.astype(jnp.float32) * cpg.control_dt
-                z, q, _ = controller_step(rhs, p, z, t, jnp.zeros(8), leg_range, cpg)
-                return z, q
-
-            return jax.lax.scan(body, initial_z(cpg), jnp.arange(steps))[1]
-
-        return jax.vmap(one)(progs)
-
-    q = np.asarray(run(programs), np.float64)  # [N, steps, 2, 6]
-    ctrl = np.zeros((q.shape[0], steps, m.nu))
-    ctrl[:, :, idx.leg_ctrl.ravel()] = q.reshape(q.shape[0], steps, -1)
-    return ctrl
 
 
 class _CPool:

@@ -211,6 +211,11 @@
     <position name="r_ankle_roll" joint="r_ankle_roll"/>
   </actuator>
 
+  <custom>
+    <!-- the MX-28's no-load speed [W], read by mjxgp.sim.model for the plausibility figures -->
+    <numeric name="servo_no_load_speed" data="12.26"/>
+  </custom>
+
   <sensor>
     <accelerometer name="accel" site="imu"/>
     <gyro name="gyro" site="imu"/>

@@ -140,7 +140,7 @@ def test_handcrafted_edge_cases():
         "sin(pi/2) + cos(-pi)": (0.0, None),
         "-pi/6 - -pi/6": (0.0, None),
         "phi - phidot * z": (1.0 - 2.0 * 3.0, None),
-        "tl + tr": (21.0, None),
+        "t_own + t_other": (21.0, None),
     }
     x = np.arange(1, 12, dtype=np.float32)
     progs = gp.stack_programs([gp.parse(t, CFG) for t in cases])

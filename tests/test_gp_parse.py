@@ -16,7 +16,7 @@ CFG = gp.GPConfig(p_point_mutation=0.1)  # same as the other gp test modules
 TEXTS = [
     "-0.5*(z - 0.2) + 0.3*cos(phi + pi/2)",
     "2*exp(3*(cos(phi - pi/2) - 1))*phidot",
-    "sigmoid(ax * 2.5) - step(gy) / (tl + tr)",
+    "sigmoid(ax * 2.5) - step(gy) / (t_own + t_other)",
     "-pi/6 + -pi + pi/4 - -pi/3 * (-pi/2)",
     "z / pi / 2",
     "x * pi / 2".replace("x", "gz"),

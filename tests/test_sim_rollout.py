@@ -6,26 +6,43 @@ terrain as a stage.
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxgp.gp import GPConfig, init_population, parse, parse_population
+from mjxgp.gp import GPConfig, init_population, lower, parse, parse_population
 from mjxgp.sim import SCENARIOS, TERRAINS, Scenario, SimConfig, gait, make_evaluator
 from mjxgp.sim.reference import simulate_stage
+from mjxgp.sim.rollout import lowered_rhs
 
 N = 8
 
 
 @pytest.fixture(scope="module")
 def gait_flat():
-    """MJX and MuJoCo C results of the 8 first seed gaits over the paper's 30 s."""
-    params = gait.variants(N)
-    result = make_evaluator(SCENARIOS["flat"], rhs=gait.gait_rhs)(params)
-    c_base = simulate_stage(gait.gait_rhs, gait.hand_tuned(), SCENARIOS["flat"], 0)
+    """MJX and MuJoCo C results of the 8 first seed programs over the paper's 30 s, through the
+    training's own path (the lowered GP interpreter), recorded. Feedback is off: the seeds are
+    open loop, and with it off the two paths' program inputs can be compared bit for bit."""
+    cfg = GPConfig()
+    programs = parse_population(gait.seed_texts(N), cfg)
+    result = make_evaluator(SCENARIOS["flat"], record=True, feedback=False)(programs)
+    seed0 = jax.tree.map(lambda x: x[0], lower(programs))
+    rhs = functools.partial(lowered_rhs, cfg=cfg)
+    c_base = simulate_stage(rhs, seed0, SCENARIOS["flat"], 0, feedback=False)
     return jax.device_get(result), c_base
+
+
+def test_mjx_and_mujoco_c_feed_bit_identical_program_inputs(gait_flat):
+    """The phase comes from the integer control step and z from the same arithmetic, so over a
+    whole stage both paths give the programs the same bits (issue 10)."""
+    r, c = gait_flat
+    mjx_inputs = r.trajectory.inputs[0, 0]
+    assert mjx_inputs.shape == c.inputs.shape == (1500, 2, 11)
+    np.testing.assert_array_equal(mjx_inputs, c.inputs)
+    assert np.all(mjx_inputs[::50, 0, 0] == 0.0)  # the left phase wraps to exactly 0
 
 
 def test_seed_gait_walks_in_mjx(gait_flat):

@@ -26,8 +26,8 @@ INPUT_NAMES: tuple[str, ...] = (
     "gx",
     "gy",
     "gz",
-    "tl",
-    "tr",
+    "t_own",
+    "t_other",
 )
 """Order of the controller input vector (11 floats). Controller 1 reads only the first three."""
 

@@ -28,6 +28,7 @@ FOOT_SPHERES: tuple[str, ...] = tuple(
     f"{leg}_{c}" for leg in LEGS for c in ("toe_out", "toe_in", "heel_out", "heel_in")
 )
 TORSO = "torso"
+SPEED_LIMIT = "servo_no_load_speed"  # <numeric> in the model: the MX-28's no-load speed (rad/s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +48,10 @@ class RobotIndex:
     accel_adr: int
     gyro_adr: int
     touch_adr: np.ndarray  # int[2] (left, right)
+    leg_dof: np.ndarray  # int[2, 6] qvel addresses of the leg joints
+    leg_pairs: np.ndarray  # int[K, 2] geom ids of the leg-against-leg contact pairs
+    torque_limit: float  # N m, the servos' stall torque (actuator forcerange)
+    speed_limit: float  # rad/s, the servos' no-load speed (custom numeric in the model)
 
 
 def load_model(path: str | Path = MODEL_PATH) -> mujoco.MjModel:
@@ -75,6 +80,12 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
     leg_range = np.array([[m.jnt_range[jnt(n)] for n in row] for row in leg])
     spheres = np.array([m.geom(n).id for n in FOOT_SPHERES])
     mocap = np.array([m.body_mocapid[m.body(f"ground_{n}").id] for n in FOOT_SPHERES])
+    pairs = np.stack([m.pair_geom1, m.pair_geom2], -1).reshape(-1, 2)
+    leg_pairs = pairs[~np.isin(pairs, spheres).any(-1)]
+    leg_dof = np.array([[m.jnt_dofadr[jnt(n)] for n in row] for row in leg])
+    force = m.actuator_forcerange[leg_ctrl.ravel()]
+    if not np.allclose(force, force[0, 1] * np.array([-1.0, 1.0])):
+        raise ValueError("the leg servos must share one symmetric forcerange")
     return RobotIndex(
         leg_qpos=leg_qpos,
         leg_ctrl=leg_ctrl,
@@ -86,4 +97,8 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
         accel_adr=int(m.sensor_adr[m.sensor("accel").id]),
         gyro_adr=int(m.sensor_adr[m.sensor("gyro").id]),
         touch_adr=np.array([m.sensor_adr[m.sensor(f"{s}_touch").id] for s in LEGS]),
+        leg_dof=leg_dof,
+        leg_pairs=leg_pairs,
+        torque_limit=float(force[0, 1]),
+        speed_limit=float(m.numeric(SPEED_LIMIT).data[0]),
     )

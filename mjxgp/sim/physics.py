@@ -70,6 +70,10 @@ def build_model(sim: SimConfig) -> mujoco.MjModel:
     return m
 
 
+# A servo "at its torque limit" for the plausibility figures: its force within 0.1 % of the
+# stall torque (the actuator's forcerange clips it there exactly).
+TORQUE_LIMIT_SHARE = 0.999
+
 _contact_planes = jax.jit(contact_planes)
 
 

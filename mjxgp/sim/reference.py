@@ -16,9 +16,22 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjxgp.sim.cpg import RightHandSide, controller_step, initial_z, normalise_sensors
-from mjxgp.sim.model import robot_index
-from mjxgp.sim.physics import SimConfig, build_model, fallen, initial_data, place_ground
+from mjxgp.sim.cpg import (
+    RightHandSide,
+    controller_step,
+    initial_z,
+    normalise_sensors,
+    program_inputs,
+)
+from mjxgp.sim.model import RobotIndex, robot_index
+from mjxgp.sim.physics import (
+    TORQUE_LIMIT_SHARE,
+    SimConfig,
+    build_model,
+    fallen,
+    initial_data,
+    place_ground,
+)
 from mjxgp.sim.scenario import Scenario
 from mjxgp.sim.terrain import terrain_id
 
@@ -35,14 +48,44 @@ class StageResult:
     feet: np.ndarray  # f[T, 2, 3] foot body positions (left, right)
     touch: np.ndarray  # bool[T, 2]
     active: np.ndarray  # bool[T] before the stage's fall or early stop
+    # as in mjxgp.sim.rollout.Trajectory, per control period
+    qpos: np.ndarray  # f[T, nq]
+    feet_torso: np.ndarray  # f[T, 2, 3] foot origins in the torso frame
+    inputs: np.ndarray  # f32[T, 2, 11] program inputs per leg
+    leg_contact: np.ndarray  # f[T] share of the period's steps with leg-leg contact
+    leg_force: np.ndarray  # f[T] peak summed leg-leg normal force (N)
+    torque_limited: np.ndarray  # f[T] share of (step, leg servo) at the torque limit
+    speed_limited: np.ndarray  # f[T] share of (step, leg joint) at the no-load speed
+    joint_speed: np.ndarray  # f[T, 2, 6] peak |joint speed| of the legs (rad/s)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 6))
-def _controller(rhs, params, z, t, sensors, leg_range, cpg):
-    return controller_step(rhs, params, z, t, sensors, leg_range, cpg)
+def _controller(rhs, params, z, k, sensors, leg_range, cpg):
+    inputs = program_inputs(z, k, sensors, cpg)[:, 0]
+    return (*controller_step(rhs, params, z, k, sensors, leg_range, cpg), inputs)
+
+
+def leg_contact_force(m: mujoco.MjModel, d: mujoco.MjData, leg_pairs: np.ndarray) -> float:
+    """The summed normal force (N) of the contacts between the two legs (leg_pairs int[K, 2])."""
+    total, f = 0.0, np.zeros(6)
+    pairs = {tuple(p) for p in leg_pairs} | {tuple(p[::-1]) for p in leg_pairs}
+    for i in range(d.ncon):
+        c = d.contact[i]
+        if (c.geom1, c.geom2) in pairs and c.dist < 0:
+            mujoco.mj_contactForce(m, d, i, f)
+            total += f[0]
+    return total
+
+
+def _servo_stats(m: mujoco.MjModel, d: mujoco.MjData, idx: RobotIndex) -> tuple:
+    speed = np.abs(d.qvel[idx.leg_dof])
+    at_torque = np.abs(d.actuator_force[idx.leg_ctrl]) >= TORQUE_LIMIT_SHARE * idx.torque_limit
+    force = leg_contact_force(m, d, idx.leg_pairs)
+    return force, at_torque.mean(), (speed >= idx.speed_limit).mean(), speed
 
 
 _fallen = jax.jit(fallen, static_argnums=3)
+_RECORDED = tuple(f.name for f in dataclasses.fields(StageResult))[4:]
 
 
 def simulate_stage(
@@ -69,9 +112,8 @@ def simulate_stage(
     z = initial_z(cpg)
     disp = np.zeros(2)
     fell = invalid = done = False
-    com, feet, touch, active = [], [], [], []
+    rec: dict[str, list] = {f: [] for f in _RECORDED}
     for k in range(steps):
-        t = jnp.float32(k * cpg.control_dt)
         sensors = normalise_sensors(
             jnp.asarray(d.sensordata[idx.accel_adr : idx.accel_adr + 3]),
             jnp.asarray(d.sensordata[idx.gyro_adr : idx.gyro_adr + 3]),
@@ -80,19 +122,34 @@ def simulate_stage(
         )
         if not feedback:
             sensors = jnp.zeros_like(sensors)
-        z, q, bad = _controller(rhs, params, z, t, sensors, leg_range, cpg)
+        z, q, bad, inputs = _controller(rhs, params, z, np.int32(k), sensors, leg_range, cpg)
         d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()
+        stats = []
         for _ in range(n_sub):
             place_ground(d, idx, tid)
             mujoco.mj_step(m, d)
+            stats.append(_servo_stats(m, d, idx))
+        force, torque_share, speed_share, speed = zip(*stats, strict=True)
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         invalid = invalid or bool(bad) or not finite
         if not finite:
             done = True
-        active.append(not done)
-        com.append(d.subtree_com[idx.torso_body].copy())
-        feet.append(d.xpos[idx.foot_bodies].copy())
-        touch.append(d.sensordata[idx.touch_adr] > cpg.touch_threshold)
+        torso = idx.torso_body
+        for name, value in (
+            ("active", not done),
+            ("com", d.subtree_com[torso].copy()),
+            ("feet", d.xpos[idx.foot_bodies].copy()),
+            ("touch", d.sensordata[idx.touch_adr] > cpg.touch_threshold),
+            ("qpos", d.qpos.copy()),
+            ("feet_torso", (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3)),
+            ("inputs", np.asarray(inputs)),
+            ("leg_contact", np.mean(np.asarray(force) > 0)),
+            ("leg_force", max(force)),
+            ("torque_limited", np.mean(torque_share)),
+            ("speed_limited", np.mean(speed_share)),
+            ("joint_speed", np.max(speed, axis=0)),
+        ):
+            rec[name].append(value)
         if done:
             continue
         disp = d.xpos[idx.torso_body, :2] - start
@@ -105,8 +162,5 @@ def simulate_stage(
         lateral=float(disp[1]),
         fell=fell,
         invalid=invalid,
-        com=np.array(com),
-        feet=np.array(feet),
-        touch=np.array(touch),
-        active=np.array(active),
+        **{name: np.array(values) for name, values in rec.items()},
     )

@@ -14,14 +14,21 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from mujoco import mjx
 
 from mjxgp.gp import GPConfig, Lowered, Programs, evaluate_batch, evaluate_lowered, lower
-from mjxgp.sim.cpg import RightHandSide, controller_step, initial_z, normalise_sensors
+from mjxgp.sim.cpg import (
+    RightHandSide,
+    controller_step,
+    initial_z,
+    normalise_sensors,
+    program_inputs,
+)
 from mjxgp.sim.fitness import fitness
 from mjxgp.sim.model import robot_index
-from mjxgp.sim.physics import SimConfig, build_model, fallen, initial_data
+from mjxgp.sim.physics import TORQUE_LIMIT_SHARE, SimConfig, build_model, fallen, initial_data
 from mjxgp.sim.scenario import Scenario
 from mjxgp.sim.terrain import contact_planes, terrain_id
 
@@ -29,13 +36,23 @@ from mjxgp.sim.terrain import contact_planes, terrain_id
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Trajectory:
-    """Per control period, recorded only when asked. Shapes [N, S, T, ...], metres."""
+    """Per control period, recorded only when asked. Shapes [N, S, T, ...]; metres, radians,
+    seconds, N and N m. Quantities marked "over the period" are reduced over its physics steps.
+    """
 
     com: jax.Array  # f32[N, S, T, 3] whole-robot centre of mass
     feet: jax.Array  # f32[N, S, T, 2, 3] foot body origins (left, right)
     feet_yaw: jax.Array  # f32[N, S, T, 2] foot heading about +z (rad)
     touch: jax.Array  # bool[N, S, T, 2]
     active: jax.Array  # bool[N, S, T] before the stage's fall or early stop
+    qpos: jax.Array  # f32[N, S, T, nq] the whole state's positions (for rendering)
+    feet_torso: jax.Array  # f32[N, S, T, 2, 3] foot origins in the torso frame
+    inputs: jax.Array  # f32[N, S, T, 2, 11] program inputs per leg (the same for every program)
+    leg_contact: jax.Array  # f32[N, S, T] share of the period's steps with leg-leg contact
+    leg_force: jax.Array  # f32[N, S, T] peak summed leg-leg normal force over the period
+    torque_limited: jax.Array  # f32[N, S, T] share of (step, leg servo) at the torque limit
+    speed_limited: jax.Array  # f32[N, S, T] share of (step, leg joint) at the no-load speed
+    joint_speed: jax.Array  # f32[N, S, T, 2, 6] peak |joint speed| of the legs over the period
 
 
 @jax.tree_util.register_dataclass
@@ -60,6 +77,38 @@ class _World:
     done: jax.Array  # bool
     fell: jax.Array  # bool
     invalid: jax.Array  # bool
+
+
+def normal_rows(mx: mjx.Model, d: mjx.Data) -> tuple[np.ndarray, np.ndarray]:
+    """(rows int[ncon, R], weight f[ncon, R]): the constraint rows whose forces sum to each
+    contact slot's normal force. The layout is static (fixed by the model), so this is numpy.
+
+    A pyramidal cone of dimension dim > 1 has 2 (dim - 1) edge rows, each carrying its share of
+    the normal force; dim 1 and the elliptic cone carry it in their first row."""
+    con = d._impl.contact
+    adr, dim = np.asarray(con.efc_address), np.asarray(con.dim)
+    pyramid = mx.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    n_rows = np.where(pyramid & (dim > 1), 2 * (dim - 1), 1)
+    width = int(n_rows.max(initial=1))
+    offs = np.arange(width)
+    rows = np.clip(adr[:, None] + offs, 0, None)
+    weight = ((offs < n_rows[:, None]) & (adr[:, None] >= 0)).astype(np.float32)
+    return rows, weight
+
+
+def leg_contact_force(
+    d: mjx.Data, leg_pairs: jax.Array, contact_rows: tuple[np.ndarray, np.ndarray]
+) -> jax.Array:
+    """f32: the summed normal force (N) of the contacts between the two legs (leg_pairs
+    int[K, 2] geom ids, either order)."""
+    con = d._impl.contact
+    if leg_pairs.shape[0] == 0:
+        return jnp.float32(0.0)
+    g = jnp.stack([con.geom1, con.geom2], -1)[:, None, :]  # [ncon, 1, 2]
+    leg = jnp.any(jnp.all(g == leg_pairs, -1) | jnp.all(g == leg_pairs[:, ::-1], -1), -1)
+    rows, weight = contact_rows
+    normal = jnp.sum(d._impl.efc_force[rows] * weight, -1)
+    return jnp.sum(jnp.where(leg & (con.dist < 0), normal, 0.0))
 
 
 def gp_rhs(programs: Programs, inputs: jax.Array, cfg: GPConfig = GPConfig()) -> jax.Array:
@@ -116,6 +165,8 @@ def make_evaluator(
     spheres, mocap = jnp.asarray(idx.sphere_geoms), jnp.asarray(idx.sphere_mocap)
     max_forward = np.inf if scenario.max_forward_m is None else scenario.max_forward_m
     torso, feet = idx.torso_body, jnp.asarray(idx.foot_bodies)
+    leg_dof, leg_pairs = jnp.asarray(idx.leg_dof.ravel()), jnp.asarray(idx.leg_pairs)
+    contact_rows = normal_rows(mx, mjx.make_data(m))
 
     def physics_step(d: mjx.Data, terrain: jax.Array) -> mjx.Data:
         pos, quat = contact_planes(d.geom_xpos[spheres], terrain)
@@ -124,9 +175,20 @@ def make_evaluator(
         )
         return mjx.step(mx, d)
 
+    def servo_stats(d: mjx.Data) -> tuple[jax.Array, ...]:
+        """What a physics step says of the robot's plausibility (see Trajectory)."""
+        force = leg_contact_force(d, leg_pairs, contact_rows)
+        speed = jnp.abs(d.qvel[leg_dof])
+        at_torque = jnp.abs(d.actuator_force[leg_ctrl]) >= TORQUE_LIMIT_SHARE * idx.torque_limit
+        at_speed = speed >= idx.speed_limit
+        return force, jnp.mean(at_torque), jnp.mean(at_speed), speed.reshape(2, 6)
+
+    def substep(dd: mjx.Data, terrain: jax.Array):
+        dd = physics_step(dd, terrain)
+        return dd, (servo_stats(dd) if record else None)
+
     def control_period(params, terrain, d0, w: _World, k):
         d = w.data
-        t = k.astype(jnp.float32) * cpg.control_dt
         sensors = normalise_sensors(
             d.sensordata[idx.accel_adr : idx.accel_adr + 3],
             d.sensordata[idx.gyro_adr : idx.gyro_adr + 3],
@@ -134,14 +196,12 @@ def make_evaluator(
             cpg,
         )
         sensors = sensors if feedback else jnp.zeros_like(sensors)
-        z, q, bad = controller_step(rhs, params, w.z, t, sensors, leg_range, cpg)
+        z, q, bad = controller_step(rhs, params, w.z, k, sensors, leg_range, cpg)
+        # what the programs read this period (recomputed only when recording; XLA shares it)
+        inputs = program_inputs(w.z, k, sensors, cpg)[:, 0] if record else None
         d = d.replace(ctrl=d.ctrl.at[leg_ctrl].set(q.ravel()))
-        d, _ = jax.lax.scan(
-            lambda dd, _: (physics_step(dd, terrain), None),
-            d,
-            None,
-            n_sub,
-            unroll=sim.substep_unroll,
+        d, stats = jax.lax.scan(
+            lambda dd, _: substep(dd, terrain), d, None, n_sub, unroll=sim.substep_unroll
         )
         finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
         # a world whose physics blew up restarts from its start state, so no NaN spreads
@@ -163,12 +223,21 @@ def make_evaluator(
         if not record:
             return w, None
         xmat = d.xmat[feet]
+        force, torque_share, speed_share, speed = stats
         rec = (
             d.subtree_com[torso],
             d.xpos[feet],
             jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0]),
             d.sensordata[idx.touch_adr] > cpg.touch_threshold,
             ~w.done,
+            d.qpos,
+            (d.xpos[feet] - pos) @ d.xmat[torso],  # R^T (p - p_torso), row vectors
+            inputs,
+            jnp.mean(force > 0),
+            jnp.max(force),
+            jnp.mean(torque_share),
+            jnp.mean(speed_share),
+            jnp.max(speed, axis=0),
         )
         return w, rec
 
@@ -217,8 +286,7 @@ def make_evaluator(
         traj = None
         if record:
             # scan stacks time first: [T, N, S, ...] -> [N, S, T, ...]
-            com, fpos, fyaw, touch, active = (jnp.moveaxis(r[:, :n_real], 0, 2) for r in rec)
-            traj = Trajectory(com=com, feet=fpos, feet_yaw=fyaw, touch=touch, active=active)
+            traj = Trajectory(*(jnp.moveaxis(r[:, :n_real], 0, 2) for r in rec))
         return EvalResult(
             fitness=fitness(forward, lateral, w.fell, invalid, scenario.c_fall, scenario.c_nan),
             forward=forward,
