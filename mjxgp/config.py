@@ -83,6 +83,13 @@ class TrainConfig:
     )
     generations: int = field(default=100, metadata={"help": "generations to evaluate"})
     n_seeds: int = field(default=10, metadata={"help": "hand-tuned seed individuals"})
+    init_redraws: int = field(
+        default=30,
+        metadata={"help": "rounds of redrawing infeasible generation-0 programs; 0: no check"},
+    )
+    init_pool: int = field(
+        default=8, metadata={"help": "candidates drawn per redraw round, times the population"}
+    )
     seed: int = field(default=0, metadata={"help": "PRNG seed (uint32)"})
     out: str | None = field(
         default=None, metadata={"help": "output folder; none: runs/<exp>/<timestamp>"}
@@ -400,6 +407,8 @@ def validate(cfg: TrainConfig) -> TrainConfig:
         "n_seeds",
         f"must be in [0, population={cfg.population}], got {cfg.n_seeds}",
     )
+    need(cfg.init_redraws >= 0, "init_redraws", f"must be >= 0, got {cfg.init_redraws}")
+    need(cfg.init_pool >= 1, "init_pool", f"must be >= 1, got {cfg.init_pool}")
     dist = cfg.distributed
     if dist.enabled:
         need(cfg.resume is None, "distributed.enabled", "resume each process folder on its own")

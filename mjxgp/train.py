@@ -62,6 +62,18 @@ def _evaluator(scenario: Any, sim: Any, gp_cfg: Any, feedback: bool) -> Any:
     return make_evaluator(scenario, sim, feedback=feedback, gp=gp_cfg)
 
 
+def default_feasibility(cfg: TrainConfig) -> Any:
+    """The generation-0 feasibility check of ``cfg`` (cached like the evaluator)."""
+    return _feasibility(cfg.scenario, cfg.sim, cfg.gp)
+
+
+@functools.cache
+def _feasibility(scenario: Any, sim: Any, gp_cfg: Any) -> Any:
+    from mjxgp.sim.openloop import make_feasibility_check
+
+    return make_feasibility_check(scenario, sim, gp_cfg)
+
+
 def seed_programs(cfg: TrainConfig) -> Any:
     """Programs[n_seeds, 4, L]: the hand-tuned gait and its variants, or None if n_seeds = 0."""
     if cfg.n_seeds == 0:
@@ -229,10 +241,10 @@ def _fmt_time(s: float) -> str:
 class _Logs:
     """Event files, JSON lines and the progress line of one command."""
 
-    def __init__(self, cfg: TrainConfig, folder: Path, start: int) -> None:
+    def __init__(self, cfg: TrainConfig, folder: Path, start: int, init: Any) -> None:
         from tensorboardX import SummaryWriter
 
-        self.cfg, self.folder = cfg, folder
+        self.cfg, self.folder, self.init = cfg, folder, init
         # replays repeat stored fitnesses bit for bit only on the same kind of device
         self.device = jax.local_devices()[0].device_kind
         for name in ("best.jsonl", "metrics.jsonl"):
@@ -272,6 +284,15 @@ class _Logs:
                         w.add_scalar(k, v, g)
                     head = {"generation": g, "run": run, "controller": c}
                     rec = {**head, **stats, "seconds": seconds, "device": self.device}
+                    if g == 0:  # how generation 0 was made feasible (evolve.InitStats)
+                        rec.update(
+                            {
+                                f"init_{f.name}": np.asarray(getattr(self.init, f.name))[
+                                    r, ci
+                                ].item()
+                                for f in dataclasses.fields(self.init)
+                            }
+                        )
                     fm.write(json.dumps(rec) + "\n")
                     best = {
                         **head,
@@ -289,6 +310,22 @@ class _Logs:
     def close(self) -> None:
         for w in self.writers.values():
             w.close()
+
+
+def init_line(cfg: TrainConfig, stats: Any, seconds: float) -> str:
+    """``generation 0 feasible: c1 0.2 % as drawn -> 96.0 % (1412 programs redrawn, 30 rounds)``."""
+    if cfg.init_redraws == 0:
+        return "generation 0: no feasibility check (init_redraws=0)"
+    parts = []
+    for ci, c in enumerate(cfg.controllers):
+        before = 100 * float(np.mean(stats.feasible_before[:, ci]))
+        after = 100 * float(np.mean(stats.feasible[:, ci]))
+        redrawn, rounds = int(np.sum(stats.redrawn[:, ci])), int(np.max(stats.rounds[:, ci]))
+        parts.append(
+            f"c{c} {before:.1f} % as drawn -> {after:.1f} % "
+            f"({redrawn} programs redrawn, {rounds} rounds)"
+        )
+    return f"generation 0 feasible: {'; '.join(parts)} [{seconds:.1f} s]"
 
 
 def progress_line(cfg: TrainConfig, m: Any, g: int, elapsed: float, eta: float, eps: float) -> str:
@@ -387,7 +424,12 @@ def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) ->
         (folder / "config.json").write_text(json.dumps(C.to_dict(stored), indent=1) + "\n")
 
     evaluate_fn = make_evaluate(cfg)
-    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))
+    t0 = time.perf_counter()
+    state, init_stats = evolve.jit_init(
+        cfg, evolve.initial_key(cfg), seed_programs(cfg), default_feasibility(cfg)
+    )
+    init_stats = jax.tree.map(np.asarray, init_stats)
+    init_note = init_line(cfg, init_stats, time.perf_counter() - t0)
     start, elapsed0 = 0, 0.0
     if cfg.resume is not None:
         got = restore_latest(
@@ -407,7 +449,9 @@ def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) ->
             print(f"{folder}: resuming at generation {start}")
 
     n_eval = cfg.runs * len(cfg.controllers) * cfg.population
-    logs = _Logs(cfg, folder, start)
+    logs = _Logs(cfg, folder, start, init_stats)
+    if start == 0:
+        print(init_note, flush=True)
     mngr = _manager(folder)
     t_begin = time.perf_counter()
     times: list[float] = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +20,7 @@ BASE = C.load_config(["exp=smoke"])
 
 
 def _run(cfg: C.TrainConfig, generations: int) -> tuple[evolve.EvolutionState, list]:
-    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))
+    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
     ms = []
     for _ in range(generations):
         state, m = evolve.jit_step(state, fake_evaluator(cfg.n_stages), cfg)
@@ -49,7 +50,7 @@ def test_shapes_and_generation(two_gens) -> None:
 
 def test_seeds_come_first() -> None:
     cfg = BASE
-    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))
+    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
     seeds = seed_programs(cfg)
     for r in range(cfg.runs):
         for ci in range(len(cfg.controllers)):
@@ -98,7 +99,7 @@ def test_one_evaluation_per_generation_and_non_finite_fitness() -> None:
         r = fake_evaluator(1)(programs)
         return dataclasses.replace(r, fitness=r.fitness.at[0].set(jnp.nan))
 
-    state = evolve.jit_init(BASE, evolve.initial_key(BASE), seed_programs(BASE))
+    state = evolve.jit_init(BASE, evolve.initial_key(BASE), seed_programs(BASE))[0]
     new, m = jax.jit(evolve.step, static_argnums=(1, 2))(
         state, counting_nan, evolve.core_config(BASE)
     )
@@ -108,3 +109,61 @@ def test_one_evaluation_per_generation_and_non_finite_fitness() -> None:
     assert np.all(np.isfinite(np.asarray(new.fitness)))
     assert float(new.fitness[0, 0, 0]) == evolve.core.FITNESS_FLOOR
     assert np.all(np.isfinite(np.asarray(m.mean)))
+
+
+@functools.cache
+def _slot_noisy_evaluator():
+    """The fake evaluator plus noise that depends on a program's place in the batch, as XLA's
+    round-off does for the real simulator: the same program scores differently in another slot.
+    """
+    base = fake_evaluator(1)
+
+    @jax.jit
+    def evaluate(programs):
+        r = base(programs)
+        n = r.fitness.shape[0]
+        noise = 0.05 * jnp.sin(jnp.arange(n, dtype=jnp.float32) * 1.7)
+        return dataclasses.replace(r, fitness=r.fitness + noise)
+
+    return evaluate
+
+
+def test_elite_keeps_its_fitness_and_the_best_never_falls() -> None:
+    cfg = BASE
+    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
+    best = []
+    for _ in range(6):
+        prev = state
+        state, m = evolve.jit_step(state, _slot_noisy_evaluator(), cfg)
+        best.append(np.asarray(m.best))
+        if int(prev.generation) > 0:  # slot 0 holds the elite: its stored score, not a new one
+            np.testing.assert_array_equal(state.fitness[..., 0], prev.fitness.max(-1))
+    assert np.all(np.diff(np.stack(best), axis=0) >= 0)
+    # without keeping the stored evaluation the same loop does fall: the test can fail
+    raw = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
+    falls = []
+    for _ in range(6):
+        ev = evolve.evaluate(raw.programs, _slot_noisy_evaluator())
+        raw, _ = evolve.jit_step(raw, _slot_noisy_evaluator(), cfg)
+        falls.append(np.asarray(ev.fitness.max(-1)))
+    assert np.any(np.diff(np.stack(falls), axis=0) < 0)
+
+
+def test_generation_zero_is_redrawn_until_feasible() -> None:
+    from mjxgp.sim import Scenario
+    from mjxgp.sim.openloop import make_feasibility_check
+
+    cfg = dataclasses.replace(BASE, population=16, scenario=Scenario(duration_s=5.0))
+    check = make_feasibility_check(cfg.scenario, cfg.sim, cfg.gp)
+    key = evolve.initial_key(cfg)
+    state, stats = evolve.jit_init(cfg, key, seed_programs(cfg), check)
+    ok = np.asarray(jax.vmap(jax.vmap(check))(state.programs)).all(-1)  # [R, C, P]
+    random_ok = ok[..., cfg.n_seeds :]
+    np.testing.assert_allclose(np.asarray(stats.feasible), random_ok.mean(-1), rtol=1e-6)
+    assert np.all(random_ok.mean(-1) >= 0.9)
+    assert np.all(np.asarray(stats.feasible_before) < 0.9)  # the redraws did the work
+    assert np.all(np.asarray(stats.redrawn) > 0) and np.all(np.asarray(stats.rounds) >= 1)
+    # deterministic per key, and the seeds are untouched
+    again, _ = evolve.jit_init(cfg, key, seed_programs(cfg), check)
+    np.testing.assert_array_equal(again.programs.ops, state.programs.ops)
+    np.testing.assert_array_equal(state.programs.ops[0, 0, : cfg.n_seeds], seed_programs(cfg).ops)

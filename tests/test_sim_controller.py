@@ -108,4 +108,9 @@ def test_feasibility_check_flags_impossible_joint_positions():
     texts.append(["z / 0", "0", "0", "exp(60) * phidot"])  # protected, but far out of range
     programs = parse_population(texts, cfg)
     check = jax.jit(make_feasibility_check(Scenario(duration_s=5.0), SimConfig(), cfg))
-    assert np.asarray(check(programs)).tolist() == [True, True, False, True, False]
+    ok = np.asarray(check(programs))
+    assert ok.shape == (5, 4)
+    assert ok.all(-1).tolist() == [True, True, False, True, False]
+    # blamed on the right program: hip pitch (2) alone; hip roll (0) and knee (3)
+    assert ok[2].tolist() == [True, True, False, True]
+    assert ok[4].tolist() == [False, True, True, False]

@@ -140,7 +140,9 @@ def test_corrupt_last_checkpoint_falls_back(full_run: Path, tmp_path: Path, caps
     cfg_path.write_text(cfg_path.read_text().replace(str(full_run), str(out)))
     # a reader (analysis) falls back too, but moves and deletes nothing
     cfg = C.load_config([f"resume={out}"])
-    like = evolve.to_tree(evolve.jit_init(cfg, evolve.initial_key(cfg), train.seed_programs(cfg)))
+    like = evolve.to_tree(
+        evolve.jit_init(cfg, evolve.initial_key(cfg), train.seed_programs(cfg))[0]
+    )
     _, meta = train.restore_latest(out, like)
     assert meta["generation"] == 2
     assert (out / "checkpoints" / "3").exists() and not (out / "corrupt").exists()

@@ -103,7 +103,7 @@ def _state_like(cfg: TrainConfig) -> Any:
     from mjxgp.train import seed_programs
 
     seeds = seed_programs(cfg)
-    shape = jax.eval_shape(lambda k: evolve.init_state(cfg, k, seeds), evolve.initial_key(cfg))
+    shape = jax.eval_shape(lambda k: evolve.init_state(cfg, k, seeds)[0], evolve.initial_key(cfg))
     return evolve.to_tree(shape)
 
 

@@ -26,6 +26,10 @@ from mjxgp import gp
 from mjxgp.config import TrainConfig
 from mjxgp.gp import PAD, Programs
 
+FeasibleFn = Callable[[Programs], jax.Array]
+"""``Programs[N, 4, L] -> bool[N, 4]``: which motor programs pass the feasibility check
+(:func:`mjxgp.sim.openloop.make_feasibility_check`); an individual passes when all four do."""
+
 EvaluateFn = Callable[[Programs], Any]
 """``Programs[N, 4, L] -> EvalResult`` with ``fitness f32[N]``, ``forward``/``lateral``
 ``f32[N, S]`` (m), ``fell bool[N, S]``, ``invalid bool[N]`` (see :mod:`mjxgp.sim`)."""
@@ -132,6 +136,79 @@ class Metrics:
     mean_length: jax.Array
 
 
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class InitStats:
+    """How generation 0 of each (run, controller) was made feasible (random individuals only;
+    the seeds are kept as they are).
+
+    Attributes:
+        feasible_before: f32[R, C] share of the random individuals that passed the check as
+            first drawn.
+        feasible: f32[R, C] share that passes after the redraws.
+        redrawn: int32[R, C] motor programs replaced by a redrawn one.
+        rounds: int32[R, C] redraw rounds used.
+    """
+
+    feasible_before: jax.Array
+    feasible: jax.Array
+    redrawn: jax.Array
+    rounds: jax.Array
+
+
+def _fill(pop: Programs, ok: jax.Array, cand: Programs, cand_ok: jax.Array, redo: jax.Array):
+    """Replace each program (i, j) with ``redo[i, j]`` by the next unused candidate program of
+    slot j that passed, in order. pop [P, 4, L], ok/redo bool[P, 4]; cand [M, 4, L],
+    cand_ok bool[M, 4]. Returns (pop, ok, replaced bool[P, 4])."""
+    order = jnp.argsort(~cand_ok, axis=0, stable=True)  # [M, 4]: passing candidates first
+    rank = jnp.cumsum(redo, axis=0) - 1  # [P, 4]: which passing candidate each slot takes
+    take = redo & (rank < jnp.sum(cand_ok, axis=0))
+    src = jnp.take_along_axis(order, jnp.clip(rank, 0, order.shape[0] - 1), axis=0)  # [P, 4]
+    cols = jnp.arange(4)[None, :]
+    new = jax.tree.map(lambda c, o: jnp.where(take[..., None], c[src, cols], o), cand, pop)
+    return new, ok | take, take
+
+
+def feasible_population(
+    key: jax.Array,
+    pop: Programs,
+    n_seeds: int,
+    sensors: jax.Array,
+    feasible_fn: FeasibleFn,
+    gp_cfg: gp.GPConfig,
+    rounds: int,
+    pool: int,
+) -> tuple[Programs, InitStats]:
+    """Redraw the motor programs of generation 0's random individuals that fail the check.
+
+    Each round draws ``pool`` x P ramped half-and-half candidates, checks them, gives every
+    failing program the next passing candidate of its slot, and checks the result again (the
+    knee shares the ankle pitch with the hip pitch). It stops when every random individual
+    passes or after ``rounds`` rounds. Deterministic per key; pop is Programs[P, 4, L].
+    """
+    n = pop.ops.shape[0]
+    random = (jnp.arange(n) >= n_seeds)[:, None]
+    ok = feasible_fn(pop)
+    before = jnp.mean(jnp.all(ok, -1)[n_seeds:].astype(jnp.float32))
+
+    def cond(c):
+        _, ok, _, r = c
+        return (r < rounds) & jnp.any(random & ~ok)
+
+    def body(c):
+        pop, ok, redrawn, r = c
+        cand = gp.ramped_half_and_half(jax.random.fold_in(key, r), gp_cfg, pool * n, sensors)
+        # a whole individual fails together when only the knee/ankle coupling does: redraw
+        # just the failing programs
+        pop, _, took = _fill(pop, ok, cand, feasible_fn(cand), random & ~ok)
+        return pop, feasible_fn(pop), redrawn + jnp.sum(took), r + 1
+
+    init = (pop, ok, jnp.int32(0), jnp.int32(0))
+    pop, ok, redrawn, r = jax.lax.while_loop(cond, body, init)
+    after = jnp.mean(jnp.all(ok, -1)[n_seeds:].astype(jnp.float32))
+    return pop, InitStats(before, after, redrawn, r)
+
+
 def core_config(cfg: TrainConfig) -> TrainConfig:
     """``cfg`` without the settings that cannot change a generation's computation.
 
@@ -178,24 +255,39 @@ def _map_rc(fn: Callable, *args: Any, in_axes: tuple) -> Any:
     return jax.vmap(jax.vmap(fn, in_axes=inner), in_axes=outer)(*args)
 
 
-def init_state(cfg: TrainConfig, key: jax.Array, seeds: Programs | None) -> EvolutionState:
-    """Generation-0 state of every (run, controller).
+def init_state(
+    cfg: TrainConfig,
+    key: jax.Array,
+    seeds: Programs | None,
+    feasible_fn: FeasibleFn | None = None,
+) -> tuple[EvolutionState, InitStats]:
+    """Generation-0 state of every (run, controller), and how it was made feasible.
 
     Args:
         cfg: training config (R = ``cfg.runs``, C = ``len(cfg.controllers)``,
             P = ``cfg.population``).
         key: base raw PRNG key, ``jax.random.PRNGKey(cfg.seed)``.
         seeds: Programs[n_seeds, 4, L] hand-tuned seed individuals, first in every population.
+        feasible_fn: the feasibility check; the random individuals that fail it are redrawn
+            (``cfg.init_redraws`` rounds of ``cfg.init_pool`` x P candidates). None: no check.
     """
     keys = run_keys(key, cfg)
     split = jax.vmap(jax.vmap(jax.random.split))(keys)  # [R, C, 2, 2]
     init_keys, var_keys = split[:, :, 0], split[:, :, 1]
     n = cfg.population
+    n_seeds = 0 if seeds is None else seeds.ops.shape[0]
 
-    def init_one(k: jax.Array, sensors: jax.Array) -> Programs:
-        return gp.init_population(k, cfg.gp, n, sensors, seeds)
+    def init_one(k: jax.Array, sensors: jax.Array) -> tuple[Programs, InitStats]:
+        draw_key, redraw_key = jax.random.split(k)
+        pop = gp.init_population(draw_key, cfg.gp, n, sensors, seeds)
+        if feasible_fn is None or cfg.init_redraws == 0:
+            unknown, zero = jnp.float32(jnp.nan), jnp.int32(0)
+            return pop, InitStats(unknown, unknown, zero, zero)
+        return feasible_population(
+            redraw_key, pop, n_seeds, sensors, feasible_fn, cfg.gp, cfg.init_redraws, cfg.init_pool
+        )
 
-    programs = _map_rc(init_one, init_keys, sensors_mask(cfg), in_axes=("rc", "c"))
+    programs, stats = _map_rc(init_one, init_keys, sensors_mask(cfg), in_axes=("rc", "c"))
     r, c = cfg.runs, len(cfg.controllers)
     s = cfg.n_stages
     nan = jnp.full((r, c, n), jnp.nan, jnp.float32)
@@ -215,13 +307,14 @@ def init_state(cfg: TrainConfig, key: jax.Array, seeds: Programs | None) -> Evol
         lateral=nan_s[:, :, 0],
         fell=jnp.zeros((r, c, s), bool),
     )
-    return EvolutionState(
+    state = EvolutionState(
         programs=programs,
         keys=var_keys,
         generation=jnp.zeros((), jnp.int32),
         parents=parents,
         champion=champion,
     )
+    return state, stats
 
 
 def program_lengths(programs: Programs) -> jax.Array:
@@ -289,6 +382,29 @@ def _update_champion(ch: Champion, m: Metrics) -> Champion:
     )
 
 
+def keep_elite_evaluation(
+    ev: Evaluation, parents: Evaluation, elitism: int, generation: jax.Array
+) -> Evaluation:
+    """``ev`` with the elites' slots holding the evaluation they were selected with.
+
+    :func:`mjxgp.gp.next_generation` copies the ``elitism`` best of population g - 1,
+    unchanged, into slots 0 .. elitism - 1 of population g. Simulated again in another batch
+    slot, the same program can score differently by float round-off (XLA's arithmetic depends
+    on a world's place in the batch), so the best-of-generation curve could fall; the stored
+    evaluation keeps it monotone. Generation 0 has no elites."""
+    e = min(elitism, ev.fitness.shape[-1])
+    if e == 0:
+        return ev
+    order = jnp.argsort(-gp.clean_fitness(parents.fitness), axis=-1, stable=True)[..., :e]
+
+    def keep(new: jax.Array, old: jax.Array) -> jax.Array:
+        idx = order.reshape(order.shape + (1,) * (old.ndim - 3))
+        stored = jnp.take_along_axis(old, idx, axis=2)
+        return new.at[:, :, :e].set(jnp.where(generation > 0, stored, new[:, :, :e]))
+
+    return jax.tree.map(keep, ev, parents)
+
+
 def step(
     state: EvolutionState, evaluate_fn: EvaluateFn, cfg: TrainConfig
 ) -> tuple[EvolutionState, Metrics]:
@@ -302,6 +418,7 @@ def step(
         ev.fitness, nan=FITNESS_FLOOR, posinf=FITNESS_FLOOR, neginf=FITNESS_FLOOR
     )
     ev = dataclasses.replace(ev, fitness=fitness)
+    ev = keep_elite_evaluation(ev, state.parents, cfg.gp.elitism, state.generation)
     metrics = compute_metrics(state.programs, ev, state.generation)
 
     split = jax.vmap(jax.vmap(jax.random.split))(state.keys)  # [R, C, 2, 2]
@@ -323,13 +440,18 @@ def step(
     return new, metrics
 
 
-_init_jit = jax.jit(init_state, static_argnums=0)
+_init_jit = jax.jit(init_state, static_argnums=(0, 3))
 _step_jit = jax.jit(step, static_argnums=(1, 2))
 
 
-def jit_init(cfg: TrainConfig, key: jax.Array, seeds: Programs | None) -> EvolutionState:
+def jit_init(
+    cfg: TrainConfig,
+    key: jax.Array,
+    seeds: Programs | None,
+    feasible_fn: FeasibleFn | None = None,
+) -> tuple[EvolutionState, InitStats]:
     """Compiled :func:`init_state`, shared by every config with the same :func:`core_config`."""
-    return _init_jit(core_config(cfg), key, seeds)
+    return _init_jit(core_config(cfg), key, seeds, feasible_fn)
 
 
 def jit_step(

@@ -15,7 +15,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxgp.gp import GPConfig, Programs, evaluate_lowered, lower
-from mjxgp.sim.cpg import CPGConfig, RightHandSide, controller_step, initial_z
+from mjxgp.sim.cpg import (
+    CPGConfig,
+    RightHandSide,
+    commanded,
+    controller_step,
+    initial_z,
+    program_inputs,
+)
 from mjxgp.sim.model import robot_index
 from mjxgp.sim.physics import SimConfig, build_model
 from mjxgp.sim.scenario import Scenario
@@ -45,12 +52,44 @@ def command_sequence(
     return jax.lax.scan(body, initial_z(cpg), jnp.arange(steps, dtype=jnp.int32))[1]
 
 
+def program_feasibility(
+    rhs: RightHandSide,
+    params: Any,
+    steps: int,
+    leg_range: jax.Array,
+    cpg: CPGConfig,
+    sensors: jax.Array,
+) -> jax.Array:
+    """bool[4]: which of an individual's four motor programs (PROGRAM_NAMES order: hip roll,
+    hip yaw, hip pitch, knee) keep their joints finite and in range for `steps` control periods
+    without physics (sensors fixed at `sensors` f32[8]). All four True is exactly
+    controller_step's "no v_nan" over the stage.
+
+    Each program integrates its own z alone, so its feasibility is its own: hip roll owns the
+    hip and ankle roll, hip yaw and hip pitch their joints, the knee its joint and the ankle
+    pitch (knee - hip pitch), unless the hip pitch is out of its own range already."""
+
+    def body(z: jax.Array, k: jax.Array) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
+        zdot = rhs(params, program_inputs(z, k, sensors, cpg))
+        z_new = z + cpg.control_dt * zdot
+        q = commanded(z_new, k + 1, cpg)
+        outside = (q < leg_range[..., 0]) | (q > leg_range[..., 1]) | ~jnp.isfinite(q)  # [2, 6]
+        z_next = jnp.where(jnp.isfinite(z_new), z_new, z)
+        return z_next, (jnp.any(outside, axis=0), ~jnp.all(jnp.isfinite(z_new), axis=0))
+
+    _, (out, nonfinite) = jax.lax.scan(body, initial_z(cpg), jnp.arange(steps, dtype=jnp.int32))
+    yaw, roll, pitch, knee, ankle_pitch, ankle_roll = jnp.any(out, axis=0)  # LEG_JOINTS order
+    bad = jnp.stack([roll | ankle_roll, yaw, pitch, knee | (ankle_pitch & ~pitch)])
+    return ~(bad | jnp.any(nonfinite, axis=0))
+
+
 def make_feasibility_check(
     scenario: Scenario, sim: SimConfig, gp: GPConfig
 ) -> Callable[[Programs], jax.Array]:
-    """`check(programs Programs[N, 4, L]) -> bool[N]`: True where the individual, integrated
-    without physics for a whole stage with standing sensors, commands every joint finite and
-    within its range (no v_nan). Jittable; the programs are lowered once."""
+    """`check(programs Programs[N, 4, L]) -> bool[N, 4]`: for each individual and motor program,
+    whether it keeps its joints finite and in range over a whole stage without physics, with
+    the sensors reading a robot standing still (standing_sensors). An individual passes when
+    all four do. Jittable; the programs are lowered once."""
     idx = robot_index(build_model(sim))
     leg_range = jnp.asarray(idx.leg_range, jnp.float32)
     steps = round(scenario.duration_s / sim.cpg.control_dt)
@@ -61,8 +100,7 @@ def make_feasibility_check(
 
     def check(programs: Programs) -> jax.Array:
         def one(low: Any) -> jax.Array:
-            _, bad = command_sequence(rhs, low, steps, leg_range, sim.cpg, sensors)
-            return ~jnp.any(bad)
+            return program_feasibility(rhs, low, steps, leg_range, sim.cpg, sensors)
 
         return jax.vmap(one)(lower(programs))
 
