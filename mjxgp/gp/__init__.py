@@ -15,10 +15,12 @@ from .interpreter import (
     sigmoid,
 )
 from .operators import (
+    VariationStats,
     clean_fitness,
     crossover,
     next_generation,
     next_generation_jit,
+    next_generation_with_stats,
     point_mutation,
     subtree_mutation,
     tournament_select,
@@ -62,6 +64,7 @@ __all__ = [
     "Lowered",
     "Programs",
     "TreeInfo",
+    "VariationStats",
     "clean_fitness",
     "concat_programs",
     "crossover",
@@ -75,6 +78,7 @@ __all__ = [
     "mutate",
     "next_generation",
     "next_generation_jit",
+    "next_generation_with_stats",
     "parse",
     "parse_individual",
     "parse_population",

@@ -9,6 +9,7 @@ feasible one; if none is feasible the offspring is the (first) parent unchanged.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from functools import partial
 
@@ -84,6 +85,23 @@ def _first_feasible(feasible: jax.Array) -> tuple[jax.Array, jax.Array]:
     return jnp.argmax(feasible), jnp.any(feasible)
 
 
+def _rejections(len_ok: jax.Array, depth_ok: jax.Array) -> tuple[jax.Array, ...]:
+    """Why an operator fell back, from its attempts' bool[k] limit checks: (by_length,
+    by_depth, fell_back, first_too_long, first_too_deep). by_length: no attempt fitted both
+    limits, but one fitted depth, so a larger L alone would have let it through; by_depth
+    likewise for max_depth. Both can hold (one attempt too long, another too deep); neither
+    when every attempt broke both limits. first_*: the first attempt, the one an unlimited
+    operator would take, broke that limit (the limit changed the outcome)."""
+    fell_back = ~jnp.any(len_ok & depth_ok)
+    return (
+        fell_back & jnp.any(depth_ok),
+        fell_back & jnp.any(len_ok),
+        fell_back,
+        ~len_ok[0],
+        ~depth_ok[0],
+    )
+
+
 def crossover(key: jax.Array, p1: Programs, p2: Programs, cfg: GPConfig) -> Programs:
     """Subtree crossover of two single programs ([L] each): a subtree of p1 (90/10
     function/leaf bias) is replaced by a subtree of p2. One child. Infeasible (depth or length
@@ -97,16 +115,25 @@ def _crossover_bits(cfg: GPConfig) -> tuple[int, ...]:
 
 
 def _crossover(bits: jax.Array, p1: Programs, p2: Programs, cfg: GPConfig) -> Programs:
+    return _crossover_why(bits, p1, p2, cfg)[0]
+
+
+def _crossover_why(
+    bits: jax.Array, p1: Programs, p2: Programs, cfg: GPConfig
+) -> tuple[Programs, jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """_crossover plus the bool scalars of _rejections."""
     i1, i2 = tree_info(p1.ops), tree_info(p2.ops)
     a = _pick_nodes(bits[0:2], i1, cfg.p_internal)
     b = _pick_nodes(bits[2:4], i2, cfg.p_internal)
     s1, s2 = i1.start[a], i2.start[b]
     new_n = i1.length - (a - s1 + 1) + (b - s2 + 1)
     # the rest of p1 is already within max_depth; only the inserted branch can exceed it
-    feasible = (new_n <= cfg.length) & (i1.depth[a] - 1 + i2.height[b] <= cfg.max_depth)
-    j, ok = _first_feasible(feasible)
+    len_ok = new_n <= cfg.length
+    depth_ok = i1.depth[a] - 1 + i2.height[b] <= cfg.max_depth
+    j, ok = _first_feasible(len_ok & depth_ok)
     child, _ = _splice(p1, s1[j], a[j], i1.length, p2, s2[j], b[j])
-    return jax.tree.map(lambda c, p: jnp.where(ok, c, p), child, p1)
+    child = jax.tree.map(lambda c, p: jnp.where(ok, c, p), child, p1)
+    return child, *_rejections(len_ok, depth_ok)
 
 
 def subtree_mutation(key: jax.Array, p: Programs, sensors: jax.Array, cfg: GPConfig) -> Programs:
@@ -123,6 +150,13 @@ def _mutation_bits(cfg: GPConfig) -> tuple[int, ...]:
 
 
 def _subtree_mutation(bits: jax.Array, p: Programs, sensors: jax.Array, cfg: GPConfig):
+    return _subtree_mutation_why(bits, p, sensors, cfg)[0]
+
+
+def _subtree_mutation_why(
+    bits: jax.Array, p: Programs, sensors: jax.Array, cfg: GPConfig
+) -> tuple[Programs, jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """_subtree_mutation plus the bool scalars of _rejections."""
     k = cfg.operator_attempts
     info = tree_info(p.ops)
     depth = 1 + bits_int(bits[2, 0], cfg.mutation_max_depth)
@@ -132,10 +166,12 @@ def _subtree_mutation(bits: jax.Array, p: Programs, sensors: jax.Array, cfg: GPC
     a = _pick_nodes(bits[0:2, :k], info, None)
     s = info.start[a]
     new_n = info.length - (a - s + 1) + ni.length
-    feasible = (new_n <= cfg.length) & (info.depth[a] - 1 + ni.tree_depth <= cfg.max_depth)
-    j, ok = _first_feasible(feasible)
+    len_ok = new_n <= cfg.length
+    depth_ok = info.depth[a] - 1 + ni.tree_depth <= cfg.max_depth
+    j, ok = _first_feasible(len_ok & depth_ok)
     child, _ = _splice(p, s[j], a[j], info.length, new, jnp.int32(0), ni.length - 1)
-    return jax.tree.map(lambda c, q: jnp.where(ok, c, q), child, p)
+    child = jax.tree.map(lambda c, q: jnp.where(ok, c, q), child, p)
+    return child, *_rejections(len_ok, depth_ok)
 
 
 def point_mutation(key: jax.Array, p: Programs, cfg: GPConfig) -> Programs:
@@ -160,6 +196,45 @@ def _get_slot(pop: Programs, slot: jax.Array) -> Programs:
     return jax.tree.map(lambda x: jnp.take_along_axis(x, slot[:, None, None], 1)[:, 0], pop)
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class VariationStats:
+    """What limited one generation's variation step; every field a f32 share in [0, 1]
+    (scalars; vmapped calls add the leading axes, e.g. [R] or [R, C]).
+
+    Shares of the varied (non-elite) offspring, P - elitism of them:
+      crossover_length:  crossover was drawn and fell back to parent 1, and some attempted
+                         point pair fitted max_depth: the length limit L is what stopped it
+      crossover_depth:   crossover fell back and some pair fitted L: max_depth stopped it
+      crossover_fallback: crossover was drawn and fell back, for any reason (>= each above;
+                         a fallback can count in both, or in neither when every pair broke
+                         both limits)
+      crossover_length_first: crossover was drawn and its first point pair (the one an
+                         unlimited operator takes) was too long, so L changed the outcome:
+                         a later pair was used or it fell back
+      crossover_depth_first: the same for max_depth
+      mutation_length, mutation_depth, mutation_fallback, mutation_length_first,
+      mutation_depth_first: the same for subtree mutation
+    Share of all P offspring (elites included: it describes the new population):
+      near_length_limit: individuals whose longest program has >= 90 % of L tokens
+    """
+
+    crossover_length: jax.Array
+    crossover_depth: jax.Array
+    crossover_fallback: jax.Array
+    crossover_length_first: jax.Array
+    crossover_depth_first: jax.Array
+    mutation_length: jax.Array
+    mutation_depth: jax.Array
+    mutation_fallback: jax.Array
+    mutation_length_first: jax.Array
+    mutation_depth_first: jax.Array
+    near_length_limit: jax.Array
+
+
+NEAR_LIMIT = 0.9  # "near the length limit": at least this share of L tokens
+
+
 def next_generation(
     key: jax.Array,
     programs: Programs,
@@ -175,6 +250,26 @@ def next_generation(
     p_mutation, one random slot subtree-mutated, then, with p_point_mutation, one random slot's
     ERCs perturbed. Pure and jittable (cfg static); vmap over independent runs with keys [R],
     programs [R, P, 4, L], fitness [R, P], sensors [R].
+
+    ``next_generation_with_stats`` without the stats (under jit they are dead code, and the
+    offspring are the same bits).
+    """
+    return next_generation_with_stats(key, programs, fitness, cfg, sensors)[0]
+
+
+def next_generation_with_stats(
+    key: jax.Array,
+    programs: Programs,
+    fitness: jax.Array,
+    cfg: GPConfig,
+    sensors: bool | jax.Array,
+) -> tuple[Programs, VariationStats]:
+    """``next_generation`` that also reports what limited it (``VariationStats``).
+
+    key, programs [P, 4, L], fitness f32[P], sensors bool -> (Programs [P, 4, L] identical to
+    ``next_generation``'s, VariationStats of f32 scalars). Pure and jittable (cfg static);
+    vmap like next_generation: ``jax.vmap(next_generation_with_stats, in_axes=(0, 0, 0, None,
+    0))`` gives Programs [R, P, 4, L] and stats fields f32[R].
     """
     P = programs.ops.shape[0]
     T, L = cfg.tournament_size, cfg.length
@@ -204,12 +299,12 @@ def next_generation(
     slot = bits_int(flags[:, 1], N_PROGRAMS)
     p1 = _get_slot(child, slot)
     p2 = _get_slot(jax.tree.map(lambda x: x[b], programs), slot)
-    crossed = jax.vmap(partial(_crossover, cfg=cfg))(bits["cx"], p1, p2)
+    crossed, *cx_why = jax.vmap(partial(_crossover_why, cfg=cfg))(bits["cx"], p1, p2)
     child = _set_slot(child, slot, crossed, do_cx)
 
     do_mut = bits_bernoulli(flags[:, 2], cfg.p_mutation)
     slot = bits_int(flags[:, 3], N_PROGRAMS)
-    mut = jax.vmap(partial(_subtree_mutation, sensors=sensors, cfg=cfg))(
+    mut, *mut_why = jax.vmap(partial(_subtree_mutation_why, sensors=sensors, cfg=cfg))(
         bits["mut"], _get_slot(child, slot)
     )
     child = _set_slot(child, slot, mut, do_mut)
@@ -224,7 +319,20 @@ def next_generation(
     if e > 0:
         order = jnp.argsort(-clean_fitness(fitness), stable=True)[:e]
         child = jax.tree.map(lambda c, x: c.at[:e].set(x[order]), child, programs)
-    return child
+
+    # elites are overwritten above, so their (discarded) variation is not counted
+    varied = jnp.arange(P) >= e
+
+    def share(flag: jax.Array) -> jax.Array:
+        return jnp.sum(flag & varied, dtype=jnp.float32) / max(P - e, 1)
+
+    longest = jnp.max(jnp.sum(child.ops != PAD, axis=-1), axis=-1)  # [P]
+    stats = VariationStats(
+        *(share(do_cx & w) for w in cx_why),
+        *(share(do_mut & w) for w in mut_why),
+        near_length_limit=jnp.mean(longest >= math.ceil(NEAR_LIMIT * L), dtype=jnp.float32),
+    )
+    return child, stats
 
 
 next_generation_jit = jax.jit(next_generation, static_argnames=("cfg",))
