@@ -13,6 +13,14 @@ from mjxgp.gp import tokens as T
 
 CFG = gp.GPConfig(p_point_mutation=0.1)  # same as the other gp test modules
 
+
+def _sum_of(n: int) -> str:
+    """A balanced sum of n `phi`s: 2n - 1 tokens, depth ~log2(n), so length binds first."""
+    if n == 1:
+        return "phi"
+    return f"({_sum_of(n // 2)} + {_sum_of(n - n // 2)})"
+
+
 TEXTS = [
     "-0.5*(z - 0.2) + 0.3*cos(phi + pi/2)",
     "2*exp(3*(cos(phi - pi/2) - 1))*phidot",
@@ -86,7 +94,7 @@ def test_random_population_round_trip():
         ("phi $ 2", "unexpected character '$' at position 4"),
         ("phi 2", "unexpected '2' at position 4"),
         ("sin(" * 25 + "z" + ")" * 25, "depth 26 exceeds max_depth=25"),
-        (" + ".join(["phi"] * 33), "65 tokens, more than L=64"),
+        (_sum_of(CFG.length // 2 + 1), f"{CFG.length + 1} tokens, more than L={CFG.length}"),
         ("1e60", "overflows float32"),
     ],
 )

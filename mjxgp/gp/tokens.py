@@ -119,7 +119,7 @@ class GPConfig:
     documented in mjxgp/gp/README.md.
     """
 
-    length: int = 64  # L: tokens per program (full binary tree of depth 6 = 63 tokens)
+    length: int = 128  # L: tokens per program; 64 bound evolved programs (issue 10, README)
     max_depth: int = 25  # table 1; a lone terminal has depth 1
     stack_size: int | None = None  # None -> min(max_depth + 1, (length + 1) // 2)
     tournament_size: int = 10  # table 1
