@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,6 +15,9 @@ from mjxgp.gp import tokens as T
 # one config for all test modules (jit caches are shared); point mutation on to cover it
 CFG = gp.GPConfig(p_point_mutation=0.1)
 P = 32
+# sha256 prefix of one next_generation_jit result (test_next_generation_unchanged_by_stats),
+# recorded with the implementation before next_generation_with_stats existed, at L = 128
+_FINGERPRINT = "6bc4ecbdbe705fcd"
 
 
 def _sensor_tokens(pop: gp.Programs) -> int:
@@ -166,3 +171,118 @@ def test_init_vmaps_over_controllers():
     assert _sensor_tokens(pops[0]) == 0
     single = gp.ramped_half_and_half(keys[1], CFG, 8, True)
     np.testing.assert_array_equal(pops.ops[1], single.ops)
+
+
+# ---- variation statistics (issue 10) ----------------------------------------------------------
+def _balanced(n: int, consts: list[float]) -> tuple[list[int], list[float]]:
+    """Postfix of a balanced tree of exactly n tokens (depth ~ log2 n): distinct ERC leaves,
+    `+` nodes, a `sin` where one token is left over."""
+    if n == 1:
+        return [T.ERC], [consts.pop()]
+    if n == 2:
+        ops, cs = _balanced(1, consts)
+        return ops + [T.SIN], cs + [0.0]
+    left = (n - 1) // 2
+    lo, lc = _balanced(left, consts)
+    ro, rc = _balanced(n - 1 - left, consts)
+    return lo + ro + [T.ADD], lc + rc + [0.0]
+
+
+def _uniform_population(program: gp.Programs, n: int) -> gp.Programs:
+    """n individuals whose 4 slots all hold ``program`` ([L])."""
+    return jax.tree.map(lambda x: np.broadcast_to(x, (n, 4, x.shape[-1])).copy(), program)
+
+
+_WITH_STATS = jax.jit(gp.next_generation_with_stats, static_argnames="cfg")
+
+
+def _stats(st: gp.VariationStats) -> dict[str, float]:
+    return {k: float(v) for k, v in vars(st).items()}
+
+
+def test_stats_report_length_rejections_near_the_limit():
+    """Full-length, shallow programs: whatever falls back does so for length, never depth."""
+    cfg = gp.GPConfig(p_crossover=1.0, p_mutation=1.0, operator_attempts=1, elitism=0)
+    L = cfg.length
+    ops, cs = _balanced(L, [float(i % 100 - 50) + 0.25 for i in range(L)])
+    prog = gp.Programs(np.asarray(ops, np.int32), np.asarray(cs, np.float32))
+    gp.validate(prog, cfg)
+    pop = _uniform_population(prog, P)
+    fit = jnp.zeros(P)  # ties: random parents, but all identical
+    s = _stats(_WITH_STATS(jax.random.key(0), pop, fit, cfg, False)[1])
+    assert s["crossover_depth"] == 0 and s["mutation_depth"] == 0
+    assert s["crossover_length"] == s["crossover_fallback"] > 0.15
+    assert s["mutation_length"] == s["mutation_fallback"] > 0.15
+    for v in s.values():  # shares of 32 offspring
+        assert 0 <= v <= 1 and abs(v * P - round(v * P)) < 1e-4
+
+
+def test_stats_crossover_fallback_matches_unchanged_children():
+    """Crossover only, one attempt: a child that fell back is its parent; one that did not
+    differs (distinct ERCs) unless the same subtree was swapped for itself."""
+    cfg = gp.GPConfig(p_crossover=1.0, p_mutation=0.0, operator_attempts=1, elitism=0)
+    L = cfg.length
+    ops, cs = _balanced(L, [float(i) * 0.5 - 30 for i in range(L)])
+    pop = _uniform_population(gp.Programs(np.asarray(ops, np.int32), np.float32(cs)), 64)
+    new, st = _WITH_STATS(jax.random.key(1), pop, jnp.zeros(64), cfg, False)
+    # subtrees of equal size have equal ops here: compare the (distinct) constants too
+    same = (np.asarray(new.ops) == pop.ops) & (np.asarray(new.consts) == pop.consts)
+    unchanged = np.mean(np.all(same, axis=(1, 2)))
+    fb = float(st.crossover_fallback)
+    assert fb <= unchanged <= fb + 0.2
+    longest = np.asarray(gp.tree_info(new.ops).length).max(-1)
+    assert float(st.near_length_limit) == np.mean(longest >= np.ceil(0.9 * L))
+    assert float(st.mutation_fallback) == 0
+
+
+def test_stats_report_depth_rejections_for_small_max_depth():
+    """Tiny programs at max_depth 3: length never binds, depth does."""
+    cfg = gp.GPConfig(
+        max_depth=3,
+        init_depth_max=3,
+        p_crossover=1.0,
+        p_mutation=1.0,
+        operator_attempts=1,
+        elitism=0,
+    )
+    ind = ["sin(cos(phi))", "phi * (z - 1.5)", "sin(phi + z)", "exp(z) * phi"]
+    pop = gp.parse_population([ind] * P, cfg, False)
+    new, st = _WITH_STATS(jax.random.key(2), pop, jnp.zeros(P), cfg, False)
+    gp.validate(new, cfg)
+    s = _stats(st)
+    assert s["crossover_length"] == 0 and s["mutation_length"] == 0
+    assert s["near_length_limit"] == 0
+    assert s["crossover_depth"] == s["crossover_fallback"] > 0.15
+    assert s["mutation_depth"] == s["mutation_fallback"] > 0.15
+
+
+def test_next_generation_unchanged_by_stats(evolved):
+    """next_generation is next_generation_with_stats minus the stats, and its offspring are
+    the bits the implementation before the stats produced (fingerprint recorded with it)."""
+    pop = evolved[True][8]
+    fit = jnp.sum(pop.ops != T.PAD, axis=(1, 2)).astype(jnp.float32)
+    key = jax.random.key(21)
+    a = gp.next_generation_jit(key, pop, fit, CFG, True)
+    b, st = _WITH_STATS(key, pop, fit, CFG, True)
+    np.testing.assert_array_equal(a.ops, b.ops)
+    np.testing.assert_array_equal(a.consts, b.consts)
+    digest = hashlib.sha256(np.asarray(a.ops).tobytes() + np.asarray(a.consts).tobytes())
+    assert digest.hexdigest()[:16] == _FINGERPRINT
+
+
+def test_stats_vmap_over_runs_and_controllers():
+    R = 2
+    sensors = jnp.asarray([False, True])
+    keys = jax.random.split(jax.random.key(3), R)
+    pops = gp.stack_programs([gp.init_population(keys[r], CFG, P, r == 1) for r in range(R)])
+    fit = jax.random.normal(jax.random.key(4), (R, P))
+    f = jax.jit(
+        jax.vmap(gp.next_generation_with_stats, in_axes=(0, 0, 0, None, 0)), static_argnums=3
+    )
+    new, st = f(keys, pops, fit, CFG, sensors)
+    assert all(v.shape == (R,) and v.dtype == jnp.float32 for v in vars(st).values())
+    for r in range(R):
+        one, st1 = _WITH_STATS(keys[r], pops[r], fit[r], CFG, bool(sensors[r]))
+        np.testing.assert_array_equal(new.ops[r], one.ops)
+        for k, v in vars(st1).items():
+            assert float(getattr(st, k)[r]) == float(v)
