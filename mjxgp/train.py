@@ -279,6 +279,13 @@ class _Logs:
                         "mean_program_length": float(m.mean_length[r, ci]),
                         "evaluations_per_s": evals_per_s,
                     }
+                    if m.variation is not None:  # gp.VariationStats: what the limits rejected
+                        stats.update(
+                            {
+                                f"variation_{f.name}": float(getattr(m.variation, f.name)[r, ci])
+                                for f in dataclasses.fields(m.variation)
+                            }
+                        )
                     w = self.writers[(r, c)]
                     for k, v in stats.items():
                         w.add_scalar(k, v, g)

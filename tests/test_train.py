@@ -62,6 +62,11 @@ def test_outputs_exist_and_load(full_run: Path) -> None:
     assert len(best[0]["infix"]) == 4 and len(best[0]["ops"]) == 4
     metrics = (full_run / "metrics.jsonl").read_text().splitlines()
     assert len(metrics) == 12 and "nan_rate" in json.loads(metrics[0])
+    first, later = json.loads(metrics[0]), json.loads(metrics[-1])
+    # generation 0 says how feasible it was made; every generation what the limits rejected
+    assert 0 <= first["init_feasible_before"] <= first["init_feasible"] <= 1
+    assert first["init_rounds"] >= 0 and "init_feasible" not in later
+    assert 0 <= later["variation_crossover_length_first"] <= 1
 
     summary = json.loads((full_run / "summary.json").read_text())
     assert summary["generations"] == 3 and len(summary["best"]) == 4

@@ -120,6 +120,8 @@ class Metrics:
         fall_rate: f32[R, C] fraction of (individual, stage) evaluations that fell.
         nan_rate: f32[R, C] fraction of individuals flagged v_nan.
         mean_length: f32[R, C] mean program length (tokens per motor program).
+        variation: :class:`mjxgp.gp.VariationStats` of the step that varied this generation
+            into the next, each field f32[R, C] (what the length and depth limits rejected).
     """
 
     generation: jax.Array
@@ -134,6 +136,7 @@ class Metrics:
     fall_rate: jax.Array
     nan_rate: jax.Array
     mean_length: jax.Array
+    variation: Any = None
 
 
 @jax.tree_util.register_dataclass
@@ -424,10 +427,10 @@ def step(
     split = jax.vmap(jax.vmap(jax.random.split))(state.keys)  # [R, C, 2, 2]
     var_keys, next_keys = split[:, :, 0], split[:, :, 1]
 
-    def vary(k: jax.Array, p: Programs, f: jax.Array, sensors: jax.Array) -> Programs:
-        return gp.next_generation(k, p, f, cfg.gp, sensors)
+    def vary(k: jax.Array, p: Programs, f: jax.Array, sensors: jax.Array):
+        return gp.next_generation_with_stats(k, p, f, cfg.gp, sensors)
 
-    children = _map_rc(
+    children, variation = _map_rc(
         vary, var_keys, state.programs, fitness, sensors_mask(cfg), in_axes=("rc", "rc", "rc", "c")
     )
     new = EvolutionState(
@@ -437,7 +440,7 @@ def step(
         parents=ev,
         champion=_update_champion(state.champion, metrics),
     )
-    return new, metrics
+    return new, dataclasses.replace(metrics, variation=variation)
 
 
 _init_jit = jax.jit(init_state, static_argnums=(0, 3))
