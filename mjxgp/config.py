@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
+import math
 import re
 import tomllib
 import types
@@ -26,6 +27,7 @@ from typing import Any
 
 import jax
 
+from mjxgp import archive
 from mjxgp.gp import GPConfig
 from mjxgp.sim import Scenario, SimConfig
 
@@ -35,6 +37,10 @@ CONTROLLERS = (1, 2)  # 1: open loop, 2: with the sensor terminals (paper, secti
 # Settings that may change when a run folder is resumed: they alter neither the populations nor
 # the key streams, so the resumed run still equals an uninterrupted one.
 RESUMABLE_OVERRIDES = ("generations", "checkpoint_every")
+
+# Settings of one command, not of the run: a resumed command sets its own (the next job may
+# have another wall-time limit or cache folder) instead of inheriting them from config.json.
+COMMAND_SETTINGS = ("budget_s", "jax_cache_dir")
 
 
 class ConfigError(ValueError):
@@ -89,7 +95,20 @@ class TrainConfig:
     )
     checkpoint_every: int = field(default=1, metadata={"help": "generations between checkpoints"})
     overwrite: bool = field(default=False, metadata={"help": "replace an existing out folder"})
-    resume: str | None = field(default=None, metadata={"help": "run folder to continue"})
+    resume: str | None = field(
+        default=None, metadata={"help": "run folder or .tar.gz archive (mjxgp.archive) to continue"}
+    )
+    budget_s: float | None = field(
+        default=None,
+        metadata={
+            "help": "wall-clock seconds for this command: stop before a generation that would "
+            "end past it, checkpoint and exit 75 (resume me); none: no limit"
+        },
+    )
+    jax_cache_dir: str | None = field(
+        default=None,
+        metadata={"help": "persistent JAX compilation cache folder, shared by later commands"},
+    )
     distributed: DistributedConfig = field(default_factory=DistributedConfig)
 
     @property
@@ -336,6 +355,13 @@ def from_dict(tree: Mapping[str, Any]) -> TrainConfig:
     return validate(apply(TrainConfig(), flatten(tree)))
 
 
+def run_settings(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` without what belongs to one command (``resume`` and :data:`COMMAND_SETTINGS`):
+    the run's own config, as ``config.json`` stores it."""
+    base = TrainConfig()
+    return dataclasses.replace(cfg, resume=None, **{k: getattr(base, k) for k in COMMAND_SETTINGS})
+
+
 # --------------------------------------------------------------------------------------------
 # Experiments, validation, command line
 # --------------------------------------------------------------------------------------------
@@ -389,6 +415,18 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     need(len(set(cfg.controllers)) == len(cfg.controllers), "controllers", "repeated controller")
     need(0 <= cfg.seed < 2**32, "seed", f"must be in [0, 2**32), got {cfg.seed}")
     need(cfg.checkpoint_every >= 1, "checkpoint_every", "must be >= 1")
+    b = cfg.budget_s
+    need(
+        b is None or (math.isfinite(b) and b > 0),
+        "budget_s",
+        f"must be a positive number of seconds (or none), got {b}",
+    )
+    cache = cfg.jax_cache_dir
+    need(
+        cache is None or not Path(cache).exists() or Path(cache).is_dir(),
+        "jax_cache_dir",
+        f"{cache} exists and is not a folder",
+    )
     gp = cfg.gp
     need(
         cfg.population >= gp.tournament_size,
@@ -432,7 +470,10 @@ def load_config(argv: Sequence[str]) -> TrainConfig:
 
     ``exp=<name>`` loads ``experiments/<name>.toml`` over the defaults, then the other
     overrides apply. ``resume=<folder>`` loads the folder's ``config.json`` instead; then only
-    :data:`RESUMABLE_OVERRIDES` may change.
+    :data:`RESUMABLE_OVERRIDES` and :data:`COMMAND_SETTINGS` may change.
+    ``resume=<archive.tar.gz>`` reads ``config.json`` from the archive (checking every member,
+    unpacking nothing) and sets ``out`` to the new folder it is to unpack into: ``out=`` if
+    given, else the archive's path without the suffix; ``resume`` stays the archive's path.
     """
     overrides = parse_overrides(argv)
     known = settings()
@@ -440,18 +481,38 @@ def load_config(argv: Sequence[str]) -> TrainConfig:
         if key not in known:
             raise _unknown_key(key, list(known))
     if overrides.get("resume", "").strip().lower() not in _NONE:
-        folder = Path(_unquote(overrides.pop("resume")))
-        path = folder / "config.json"
-        if not path.is_file():
-            raise ConfigError(f"resume: {path} not found (is {folder} a run folder?)")
-        cfg = from_dict(json.loads(path.read_text()))
-        extra = {k: v for k, v in overrides.items() if k not in RESUMABLE_OVERRIDES}
+        source = Path(_unquote(overrides.pop("resume")))
+        out = _unquote(overrides.pop("out", "")) or None
+        if archive.is_archive(source) or source.is_file():
+            try:
+                text = archive.read_text(source, "config.json")
+            except archive.ArchiveError as e:
+                raise ConfigError(f"resume: {e}") from None
+            folder = Path(out) if out else archive.default_folder(source)
+            if folder.exists():
+                raise ConfigError(
+                    f"out: {folder} exists; resume={folder} continues it, or unpack {source} "
+                    "into a new folder with out="
+                )
+        else:
+            folder = source
+            if out is not None and Path(out) != folder:
+                raise ConfigError("out: only with resume=<archive>; a run folder resumes in place")
+            path = folder / "config.json"
+            if not path.is_file():
+                raise ConfigError(f"resume: {path} not found (is {folder} a run folder?)")
+            text = path.read_text()
+        try:
+            stored = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"resume: {source}: config.json is not JSON ({e})") from None
+        cfg = run_settings(from_dict(stored))
+        allowed = RESUMABLE_OVERRIDES + COMMAND_SETTINGS
+        extra = {k: v for k, v in overrides.items() if k not in allowed}
         if extra:
-            raise ConfigError(
-                f"{', '.join(extra)}: cannot change on resume; only {RESUMABLE_OVERRIDES}"
-            )
+            raise ConfigError(f"{', '.join(extra)}: cannot change on resume; only {allowed}")
         cfg = apply(cfg, overrides)
-        return validate(dataclasses.replace(cfg, resume=str(folder), out=str(folder)))
+        return validate(dataclasses.replace(cfg, resume=str(source), out=str(folder)))
     exp = _unquote(overrides.pop("exp", "")) or None
     if exp is None:
         raise ConfigError(f"exp: required, e.g. exp=flat; choices: {', '.join(experiments())}")
@@ -471,7 +532,10 @@ def format_help() -> str:
     wt = max(len(r[1]) for r in rows)
     lines = [
         "usage: python -m mjxgp.train exp=<name> [key=value ...]",
-        "       python -m mjxgp.train resume=<run folder> [generations=N]",
+        "       python -m mjxgp.train resume=<run folder> [generations=N] [budget_s=S]",
+        "       python -m mjxgp.train resume=<archive.tar.gz> [out=<new folder>] [...]",
+        "exit status: 0 finished, 2 bad settings or archive, 75 stopped at budget_s (resume",
+        "       to continue), 130 interrupted (resume to continue)",
         "",
         f"experiments ({EXPERIMENTS_DIR}): {', '.join(experiments())}",
         "values: int, float, bool (true/false), str, lists [1,2], none for optional",

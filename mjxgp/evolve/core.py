@@ -148,6 +148,8 @@ def core_config(cfg: TrainConfig) -> TrainConfig:
         checkpoint_every=1,
         seed=0,
         n_seeds=0,
+        budget_s=None,
+        jax_cache_dir=None,
     )
 
 
