@@ -1,4 +1,5 @@
-"""Main command: ``python -m mjxgp.train exp=<name> [key=value ...]`` or ``resume=<run folder>``.
+"""Main command: ``python -m mjxgp.train exp=<name> [key=value ...]`` or ``resume=<run folder>``
+(or ``resume=<archive.tar.gz>``, see :mod:`mjxgp.archive`).
 
 All I/O lives here; the evolution itself is the pure :func:`mjxgp.evolve.step`.
 
@@ -11,10 +12,15 @@ Run folder layout::
     best.jsonl           per generation and (run, controller): the best individual, infix + tokens
     metrics.jsonl        per generation and (run, controller): the logged statistics
     tb/run<r>_c<c>/      tensorboardX event files
-    summary.json         the best individual of each (run, controller) over the whole evolution
+    summary.json         the best individual of each (run, controller) over the evaluated
+                         generations, and whether the run finished (``finished``)
 
 A checkpoint is written after the logs of its generations, so on resume the logs are cut back
 to the checkpoint and the rerun generations are logged again, once.
+
+Exit status: 0 the run finished; 2 bad settings or a bad archive (nothing was started);
+75 (EX_TEMPFAIL) stopped at ``budget_s`` with a checkpoint, not finished: resume it;
+130 interrupted (Ctrl-C, SIGTERM), not finished: resume it.
 """
 
 from __future__ import annotations
@@ -43,6 +49,10 @@ MakeEvaluate = Callable[[TrainConfig], Any]
 """``cfg -> evaluate_fn``, the seam where tests inject a fake simulator."""
 
 CHECKPOINT_DIR = "checkpoints"
+EXIT_FINISHED = 0
+EXIT_BAD_SETTINGS = 2
+EXIT_RESUME = 75  # EX_TEMPFAIL of sysexits.h: "try again", here "resume me"
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports for Ctrl-C
 MAX_TO_KEEP = 3  # more than one, so a corrupt last checkpoint can fall back to the previous
 
 
@@ -366,25 +376,44 @@ def start_distributed(cfg: TrainConfig) -> TrainConfig:
     return process_share(cfg, jax.process_index(), jax.process_count())
 
 
-def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) -> Any:
+def budget_stop(budget_s: float | None, spent_s: float, recent_s: Sequence[float]) -> bool:
+    """Whether to stop before the next generation: it would end past ``budget_s``.
+
+    ``spent_s`` is the command's time so far (compile included), ``recent_s`` the wall times
+    of its generations so far, newest last; the next is estimated as the slowest of the last 3
+    (generation times drift as programs grow). Never stops before a first generation, so every
+    command makes progress however small the budget.
+    """
+    if budget_s is None or not recent_s:
+        return False
+    return spent_s + max(recent_s[-3:]) > budget_s
+
+
+def run(
+    cfg: TrainConfig,
+    *,
+    make_evaluate: MakeEvaluate = default_evaluator,
+    started: float | None = None,
+) -> Any:
     """Evolve ``cfg`` (validated, ``out`` decided by :func:`prepare_folder`); returns the state.
 
+    With ``cfg.budget_s`` it stops early (see :func:`budget_stop`) with a checkpoint of the last
+    generation; the returned state's ``generation`` then is below ``cfg.generations``.
+    ``started`` is the ``time.perf_counter()`` the budget counts from (default: now).
     A KeyboardInterrupt (Ctrl-C, SIGTERM) lets a pending checkpoint finish, then re-raises.
     """
+    started = time.perf_counter() if started is None else started
     import orbax.checkpoint as ocp
 
     from mjxgp import evolve
 
     folder = Path(cfg.out)
-    if cfg.resume is None:
-        if folder.exists() and cfg.overwrite:
-            shutil.rmtree(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "config.json").write_text(json.dumps(C.to_dict(cfg), indent=1) + "\n")
-    else:
-        # generations / checkpoint_every may have changed on resume: keep the file current
-        stored = dataclasses.replace(cfg, resume=None)
-        (folder / "config.json").write_text(json.dumps(C.to_dict(stored), indent=1) + "\n")
+    if cfg.resume is None and folder.exists() and cfg.overwrite:
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    # on resume generations / checkpoint_every may have changed: keep the file current
+    stored = C.run_settings(cfg)
+    (folder / "config.json").write_text(json.dumps(C.to_dict(stored), indent=1) + "\n")
 
     evaluate_fn = make_evaluate(cfg)
     state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))
@@ -411,13 +440,42 @@ def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) ->
     mngr = _manager(folder)
     t_begin = time.perf_counter()
     times: list[float] = []
+    laps: list[float] = []  # whole generations (step, logs, checkpoint): what budget_s meters
     compile_note = ""
+    saved = start  # the newest generation with a checkpoint (start: restored, or nothing to lose)
+
+    def save(done: int, elapsed: float) -> None:
+        nonlocal saved
+        tree = jax.tree.map(np.asarray, evolve.to_tree(state))
+        meta = {
+            "generation": done,
+            "digest": state_digest(tree),
+            "elapsed_s": elapsed,
+            "time": dt.datetime.now(dt.UTC).isoformat(),
+            "jax": jax.__version__,
+        }
+        mngr.save(
+            done,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(tree), meta=ocp.args.JsonSave(meta)
+            ),
+        )
+        saved = done
+
     try:
         if start < cfg.generations:
             t0 = time.perf_counter()
             evolve.compile_step(state, evaluate_fn, cfg)
             compile_note = f"compile {time.perf_counter() - t0:.1f} s"
         for g in range(start, cfg.generations):
+            spent = time.perf_counter() - started
+            if budget_stop(cfg.budget_s, spent, laps):
+                print(
+                    f"budget_s={cfg.budget_s:g}: {spent:.1f} s spent, generation {g} would take "
+                    f"~{max(laps[-3:]):.1f} s more; stopping after {g} of {cfg.generations}",
+                    flush=True,
+                )
+                break
             t0 = time.perf_counter()
             state, metrics = evolve.jit_step(state, evaluate_fn, cfg)
             jax.block_until_ready(state)
@@ -433,26 +491,22 @@ def run(cfg: TrainConfig, *, make_evaluate: MakeEvaluate = default_evaluator) ->
             print(line, flush=True)
             done = g + 1
             if done % cfg.checkpoint_every == 0 or done == cfg.generations:
-                tree = jax.tree.map(np.asarray, evolve.to_tree(state))
-                meta = {
-                    "generation": done,
-                    "digest": state_digest(tree),
-                    "elapsed_s": elapsed,
-                    "time": dt.datetime.now(dt.UTC).isoformat(),
-                    "jax": jax.__version__,
-                }
-                mngr.save(
-                    done,
-                    args=ocp.args.Composite(
-                        state=ocp.args.StandardSave(tree), meta=ocp.args.JsonSave(meta)
-                    ),
-                )
+                save(done, elapsed)
+            laps.append(time.perf_counter() - t0)
+        done = int(state.generation)
+        elapsed = elapsed0 + time.perf_counter() - t_begin
+        if done > saved:  # stopped at the budget between checkpoint_every generations
+            save(done, elapsed)
         mngr.wait_until_finished()
         write_summary(
             cfg,
             folder,
             state,
-            {"elapsed_s": elapsed0 + time.perf_counter() - t_begin, "compile": compile_note},
+            {
+                "finished": done >= cfg.generations,
+                "elapsed_s": elapsed,
+                "compile": compile_note,
+            },
         )
     finally:
         mngr.wait_until_finished()  # never leave a half-written checkpoint behind
@@ -465,8 +519,43 @@ def _sigterm(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+def use_compilation_cache(folder: str | None) -> None:
+    """Point JAX's persistent compilation cache at ``folder`` (None: leave JAX's setting).
+
+    Process-wide, so set only by the command's entry point, before anything compiles."""
+    if folder is None:
+        return
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(Path(folder).absolute()))
+
+
+def unpack_resume(cfg: TrainConfig) -> TrainConfig:
+    """For ``resume=<archive>``: unpack it into ``cfg.out`` (a new folder, see
+    :func:`mjxgp.config.load_config`) and resume that folder. Other configs pass through.
+
+    Raises ConfigError naming the archive (and the member) if it cannot be unpacked."""
+    from mjxgp import archive
+
+    if cfg.resume is None or Path(cfg.resume) == Path(cfg.out or ""):
+        return cfg
+    try:
+        folder = archive.unpack(cfg.resume, cfg.out)
+    except archive.ArchiveError as e:
+        raise ConfigError(f"resume: {e}") from None
+    print(f"{cfg.resume}: unpacked into {folder}")
+    return dataclasses.replace(cfg, resume=str(folder))
+
+
+def _resume_hint(cfg: TrainConfig) -> str:
+    budget = f" budget_s={cfg.budget_s:g}" if cfg.budget_s is not None else ""
+    cache = f" jax_cache_dir={cfg.jax_cache_dir}" if cfg.jax_cache_dir else ""
+    return f"python -m mjxgp.train resume={cfg.out}{budget}{cache}"
+
+
 def main(argv: Sequence[str] | None = None, *, make_evaluate: MakeEvaluate | None = None) -> int:
-    """Command-line entry point; returns the exit status (2: bad settings, 130: interrupted)."""
+    """Command-line entry point; returns the exit status: 0 finished, 2 bad settings or archive,
+    75 stopped at ``budget_s`` (resume to continue), 130 interrupted (resume to continue)."""
+    started = time.perf_counter()  # budget_s counts from here: compile time is in the budget
     argv = list(sys.argv[1:] if argv is None else argv)
     if any(a in ("-h", "--help", "help") for a in argv):
         print(__doc__.split("\n\n")[0])
@@ -477,9 +566,11 @@ def main(argv: Sequence[str] | None = None, *, make_evaluate: MakeEvaluate | Non
         if cfg.distributed.enabled:
             cfg = start_distributed(cfg)
         cfg = prepare_folder(cfg)
+        cfg = unpack_resume(cfg)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_SETTINGS
+    use_compilation_cache(cfg.jax_cache_dir)
     print(
         f"{cfg.out}: exp={cfg.exp} runs={cfg.runs} controllers={list(cfg.controllers)} "
         f"population={cfg.population} generations={cfg.generations} seed={cfg.seed}"
@@ -489,12 +580,19 @@ def main(argv: Sequence[str] | None = None, *, make_evaluate: MakeEvaluate | Non
     except ValueError:  # not the main thread
         pass
     try:
-        run(cfg, make_evaluate=make_evaluate or default_evaluator)
+        state = run(cfg, make_evaluate=make_evaluate or default_evaluator, started=started)
     except KeyboardInterrupt:
-        print(f"\ninterrupted; continue with: python -m mjxgp.train resume={cfg.out}")
-        return 130
+        print(f"\ninterrupted; continue with: {_resume_hint(cfg)}")
+        return EXIT_INTERRUPTED
+    done = int(state.generation)
+    if done < cfg.generations:
+        print(
+            f"not finished ({done} of {cfg.generations} generations, checkpointed); "
+            f"exit {EXIT_RESUME}; continue with: {_resume_hint(cfg)}"
+        )
+        return EXIT_RESUME
     print(f"done: {Path(cfg.out) / 'summary.json'}")
-    return 0
+    return EXIT_FINISHED
 
 
 if __name__ == "__main__":
