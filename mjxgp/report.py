@@ -17,7 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mjxgp.analysis import checks, figures, replay
+from mjxgp.analysis import checks, figures, plausibility, replay
 from mjxgp.analysis.replay import Replay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.sim import SCENARIOS
@@ -242,6 +242,12 @@ def build_report(
 
     # --- MuJoCo C reference
     md += ["## MJX vs MuJoCo C", ""]
+    plaus = plausibility.table_head(["solution", "stage", "engine"])
+    for c in cfg.controllers:
+        i = best_of(sols, normal.fitness, c)
+        for k, t in enumerate(scenario.terrains if i is not None else ()):
+            cells = plausibility.row(normal.plausibility, (i, k))
+            plaus.append(f"| {sols[i].label} | {t} | MJX | " + " | ".join(cells) + " |")
     if reference:
         head = "solution | stage | MJX fwd / lat (m) | C fwd / lat (m) | d fwd | d lat | same fall"
         rows = [f"| {head} |", "|---|---|---|---|---|---|---|"]
@@ -253,6 +259,8 @@ def build_report(
             ref = replay.replay_reference(sols[i].programs, scenario, cfg.sim, cfg.gp)
             ag = replay.agreement(normal, i, ref)
             for k, t in enumerate(scenario.terrains):
+                cells = plausibility.row(ref.plausibility, (k,))
+                plaus.append(f"| {sols[i].label} | {t} | MuJoCo C | " + " | ".join(cells) + " |")
                 mjx_cell = checks.cell(
                     normal.forward[i, k], normal.lateral[i, k], normal.fell[i, k]
                 )
@@ -284,6 +292,17 @@ def build_report(
     else:
         md.append("Skipped (reference=false).")
     md += [
+        "",
+        "## Plausibility",
+        "",
+        "Could a DARwIn-OP walk the best solutions? Over each stage until a fall: the minimum "
+        "lateral separation of the foot origins in the torso frame (0.074 m standing straight; "
+        "negative = crossed feet), the share of physics steps with the legs touching each other "
+        "and their peak contact force, the share of leg-servo steps at the 2.5 N m torque limit "
+        "and of leg-joint steps at the MX-28's 12.26 rad/s no-load speed, and the peak joint "
+        "speed.",
+        "",
+        *plaus,
         "",
         "## Video",
         "",

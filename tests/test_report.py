@@ -38,9 +38,15 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
         "## Converse and lower slopes",
         "## Best solution vs best seed",
         "## MJX vs MuJoCo C",
+        "## Plausibility",
         "## Video",
     ):
         assert heading in md
+    # the best of each controller, in MJX and in MuJoCo C, with a foot separation figure
+    plaus = md.split("## Plausibility")[1].split("## Video")[0]
+    rows = [r for r in plaus.splitlines() if r.startswith("| run")]
+    assert len(rows) == 4 and sum("| MuJoCo C |" in r for r in rows) == 2
+    assert all(r.split("|")[4].strip() not in ("", "n/a") for r in rows)
     assert "| run0 c2 |" in md and "disabled feedback" in md and "full slope" in md
     assert "Largest |replayed - stored fitness|" in md
     assert "Lower slopes: not applicable" in md

@@ -8,11 +8,12 @@ Public API:
   training_slots (the training's batch layout, for exact replays); with_duration (replay_s).
 - figures: displacement_figure (Fig. 3/7), fitness_figure (Fig. 4), trajectory_figure
   (Fig. 5/8/9/10), save.
+- plausibility: could a real robot walk it (foot separation, leg-leg contact, servo limits).
 - checks: table2, completed, walked_full_path, converse_scenario, improvement_over_seed.
 ``python -m mjxgp.report`` puts them together into report.md.
 """
 
-from mjxgp.analysis import checks, figures
+from mjxgp.analysis import checks, figures, plausibility
 from mjxgp.analysis.replay import (
     Reference,
     Replay,
@@ -34,6 +35,7 @@ from mjxgp.analysis.runs import (
 )
 
 __all__ = [
+    "plausibility",
     "Reference",
     "Replay",
     "Run",

@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 from mjxgp import gp
+from mjxgp.analysis import plausibility
 from mjxgp.analysis.runs import Solution
 from mjxgp.gp import GPConfig
 from mjxgp.gp.tokens import N_OPEN_LOOP_INPUTS
@@ -57,6 +58,8 @@ class Replay:
     feet_yaw: np.ndarray
     touch: np.ndarray
     active: np.ndarray
+    qpos: np.ndarray  # f[N, S, T, nq] (for rendering)
+    plausibility: dict[str, np.ndarray]  # mjxgp.analysis.plausibility.FIGURES, each f[N, S]
 
 
 def with_duration(scenario: Scenario, replay_s: float | None) -> Scenario:
@@ -100,15 +103,22 @@ def padded_size(n: int) -> int:
     return max(MIN_BATCH, 1 << max(0, n - 1).bit_length())
 
 
+def _per_individual(rp: Replay, fn: Any) -> Replay:
+    """``rp`` with ``fn`` applied to every per-individual array (also inside dict fields)."""
+    new: dict[str, Any] = {}
+    for f in dataclasses.fields(rp):
+        v = getattr(rp, f.name)
+        if isinstance(v, np.ndarray):
+            new[f.name] = fn(v)
+        elif isinstance(v, dict):
+            new[f.name] = {k: fn(a) for k, a in v.items()}
+    return dataclasses.replace(rp, **new)
+
+
 def take(rp: Replay, idx: Sequence[int]) -> Replay:
     """The individuals ``idx`` of a replay."""
     sel = list(idx)
-    arrays = {
-        f.name: getattr(rp, f.name)[sel]
-        for f in dataclasses.fields(rp)
-        if isinstance(getattr(rp, f.name), np.ndarray)
-    }
-    return dataclasses.replace(rp, **arrays)
+    return _per_individual(rp, lambda x: x[sel])
 
 
 def expand(rp: Replay, idx: Sequence[int], n: int) -> Replay:
@@ -120,12 +130,7 @@ def expand(rp: Replay, idx: Sequence[int], n: int) -> Replay:
         full[list(idx)] = x
         return full
 
-    arrays = {
-        f.name: put(getattr(rp, f.name))
-        for f in dataclasses.fields(rp)
-        if isinstance(getattr(rp, f.name), np.ndarray)
-    }
-    return dataclasses.replace(rp, **arrays)
+    return _per_individual(rp, put)
 
 
 def switched_rhs(params: tuple[gp.Programs, jax.Array], inputs: jax.Array, cfg: GPConfig):
@@ -185,6 +190,8 @@ def replay_mjx(
         feet_yaw=tr.feet_yaw,
         touch=tr.touch,
         active=tr.active,
+        qpos=tr.qpos,
+        plausibility=plausibility.figures(tr),
     )
 
 
@@ -220,6 +227,8 @@ class Reference:
     feet: tuple[np.ndarray, ...]  # S x f[T, 2, 3]
     touch: tuple[np.ndarray, ...]  # S x bool[T, 2]
     active: tuple[np.ndarray, ...]  # S x bool[T]
+    qpos: tuple[np.ndarray, ...]  # S x f[T, nq]
+    plausibility: dict[str, np.ndarray]  # mjxgp.analysis.plausibility.FIGURES, each f[S]
 
 
 def replay_reference(
@@ -238,6 +247,7 @@ def replay_reference(
         simulate_stage(_rhs(gp_cfg), params, scenario, s, sim, feedback=feedback)
         for s in range(scenario.n_stages)
     ]
+    figs = [plausibility.figures(r) for r in stages]
     return Reference(
         forward=np.array([r.forward for r in stages]),
         lateral=np.array([r.lateral for r in stages]),
@@ -247,6 +257,8 @@ def replay_reference(
         feet=tuple(r.feet for r in stages),
         touch=tuple(r.touch for r in stages),
         active=tuple(r.active for r in stages),
+        qpos=tuple(r.qpos for r in stages),
+        plausibility={k: np.array([f[k] for f in figs]) for k in plausibility.FIGURES},
     )
 
 
