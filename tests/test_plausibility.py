@@ -1,0 +1,59 @@
+"""Plausibility figures of a recorded stage, on constructed recordings."""
+
+import types
+
+import numpy as np
+
+from mjxgp.analysis import plausibility
+
+
+def _rec(t=6):
+    feet = np.zeros((t, 2, 3))
+    feet[:, 0, 1], feet[:, 1, 1] = 0.037, -0.037
+    return types.SimpleNamespace(
+        feet_torso=feet,
+        leg_contact=np.zeros(t),
+        leg_force=np.zeros(t),
+        torque_limited=np.zeros(t),
+        speed_limited=np.zeros(t),
+        joint_speed=np.ones((t, 2, 6)),
+        active=np.ones(t, bool),
+    )
+
+
+def test_straight_stance_is_plausible():
+    fig = plausibility.figures(_rec())
+    assert fig["min_foot_separation_m"] == np.float64(0.074)
+    assert fig["leg_contact_share"] == 0 and fig["peak_joint_speed"] == 1
+    assert not plausibility.crossed(fig)
+
+
+def test_crossing_and_limits_count_only_while_active():
+    rec = _rec()
+    rec.feet_torso[2, 0, 1] = -0.05  # the left foot to the right of the right one
+    rec.feet_torso[5, 0, 1] = -0.5  # after the fall: ignored
+    rec.leg_contact[1] = 0.4
+    rec.leg_force[1], rec.leg_force[5] = 3.0, 99.0
+    rec.torque_limited[:2] = 0.5
+    rec.joint_speed[3, 1, 2] = 13.0
+    rec.active[5] = False
+    fig = plausibility.figures(rec)
+    np.testing.assert_allclose(fig["min_foot_separation_m"], -0.05 + 0.037)
+    np.testing.assert_allclose(fig["leg_contact_share"], 0.4 / 5)
+    assert fig["peak_leg_force_n"] == 3.0 and fig["peak_joint_speed"] == 13.0
+    np.testing.assert_allclose(fig["torque_limited_share"], 1.0 / 5)
+    assert plausibility.crossed(fig)
+    cells = plausibility.row(fig)
+    assert cells[0] == "-0.013" and cells[1] == "8.00 %"
+
+
+def test_batched_and_never_active():
+    recs = [_rec(), _rec()]
+    batch = types.SimpleNamespace(
+        **{k: np.stack([getattr(r, k) for r in recs]) for k in vars(recs[0])}
+    )
+    batch.active[1] = False
+    fig = plausibility.figures(batch)
+    assert fig["min_foot_separation_m"].shape == (2,)
+    assert np.isnan(fig["min_foot_separation_m"][1]) and np.isnan(fig["leg_contact_share"][1])
+    assert plausibility.row(fig, (1,))[0] == "n/a"
