@@ -5,7 +5,8 @@
         THIGH_LENGTH 93.0 mm, CALF_LENGTH 93.0 mm, ANKLE_LENGTH 33.5 mm.
     [W] Cyberbotics Webots Darwin-op.proto (numbers only): link masses, hip anchors
         (+-0.037, -0.1222, -0.005) m from the body origin, foot box 0.066 x 0.013 x 0.105 m,
-        MX-28 maxTorque 2.5 N m, maxVelocity 12.26 rad/s, dampingConstant 0.002.
+        MX-28 maxTorque 2.5 N m, maxVelocity 12.26 rad/s, dampingConstant 0.002,
+        staticFriction 0.025 N m.
     [H] HumaRobotics darwin_description URDF (BSD): hip yaw 28.652 mm above hip roll.
     [B] bit-bots robotis_op_common darwin leg xacro (BSD): joint limits.
     [P] MuJoCo Playground OP3: MJX solver settings for a robot of this class.
@@ -23,12 +24,43 @@
   Ranges are [B]'s, mapped to this convention, taking the narrower side where left and right
   differ by a few hundredths.
 
-  Contact: for MJX speed only 4 small spheres under each sole touch the ground, each through an
-  explicit <pair> with its own ground plane. The 8 planes sit on mocap bodies that the
+  Contact with the ground: for MJX speed only 4 small spheres under each sole touch the
+  ground, each through an explicit <pair> with its own ground plane. The 8 planes sit on mocap bodies that the
   simulation places, at every physics step, tangent to the terrain height h(x) under their
   sphere (mjxgp/sim/terrain.py): for a terrain that varies smoothly along x this is the same
   contact as a heightfield (curvature radius >= 0.9 m against 5 mm spheres) at the cost of a
-  plane. Nothing else collides: falls are detected from the torso pose, not from contacts.
+  plane. Falls are detected from the torso pose, not from contacts.
+
+  Leg self-collision (issue 10): without it evolved gaits crossed their legs through each other.
+  Explicit <pair>s, left against right: thigh-thigh, shank-shank, thigh-shank both ways
+  (capsule-capsule, 1 contact each in MJX), shank-foot both ways (capsule-box, 2 each) and
+  foot-foot (box-box, 4): 12 contact slots, 7 pairs, the leg's own visual geoms (the foot box
+  is [W]'s). Left out: thigh against foot (11 cm apart standing; a foot reaches the other thigh
+  only after the shanks have met), the hip links, arms, torso and head (they stay
+  non-colliding). condim 1 (frictionless): leg-leg contact is to forbid interpenetration, and
+  MJX pays for every allocated contact at every step whether touching or not, so 1 row each
+  instead of 4 for pyramidal friction (condim 3). Clearances: 24 mm foot-foot, 30 mm thigh-
+  thigh, 34 mm shank-shank with the legs straight or crouched; touching needs toes turned in or
+  the hip rolls moved inward (both at -0.48 rad the thighs overlap by 44 mm).
+
+  Servo (every joint is a ROBOTIS Dynamixel MX-28): a DC motor's torque-speed line,
+    tau = clip(kp (ctrl - q), +-2.5) - b qdot - friction,
+  which is native MuJoCo (position actuator with forcerange, joint damping, frictionloss), so
+  MuJoCo C and MJX simulate the same servo.
+    kp 20 N m/rad: ours. The MX-28's P gain is a firmware register (PWM per encoder tick), not a
+      torque gain; 20 is the order of [P]'s OP3 (21.1) and saturates at 0.125 rad of error.
+    forcerange +-2.5 N m: stall torque [W].
+    damping 0.2019 N m s/rad = back-EMF 0.1999 + viscous 0.002 ([W] dampingConstant). The
+      back-EMF term is chosen so that the line passes through the published no-load speed with
+      the friction included: (2.5 - 0.025) / 12.26 = 0.2019, so a servo at full error with no
+      load turns at 12.26 rad/s ([W] maxVelocity; measured in BENCHMARKS.md). Taking 2.5 / 12.26
+      = 0.204 for back-EMF alone would put the no-load speed at 12.0 rad/s instead.
+    frictionloss 0.025 N m: static friction [W] (in MJX too: one constraint row per joint).
+    armature 0.01 kg m^2: not published. It stands for the motor rotor's inertia reflected
+      through the gearbox (rotor inertia times the gear ratio squared: of the order 1e-3 to
+      1e-2 kg m^2 for a small coreless motor behind a ~200:1 train). The upper end is taken
+      because with eulerdamp off the damping is integrated explicitly: b dt / I stays at 0.08
+      even for a link of no inertia of its own, and the gait was tuned with this value.
 -->
 <mujoco model="darwin_op">
   <compiler angle="radian" autolimits="true"/>
@@ -42,12 +74,17 @@
 
   <default>
     <geom contype="0" conaffinity="0" rgba="0.55 0.55 0.6 1"/>
-    <!-- MX-28: stall torque 2.5 N m [W]; kp from the servo's default P gain, order of [P]. -->
+    <!-- Every joint is an MX-28 servo; the header's "Servo" paragraph gives each value's
+         source. kp 20 N m/rad (ours, [P]'s order), stall torque 2.5 N m [W] as forcerange;
+         damping = back-EMF + viscous; frictionloss = static friction [W]; armature ours. -->
     <position kp="20" forcerange="-2.5 2.5" ctrllimited="false"/>
-    <joint damping="0.1" armature="0.01" limited="true"/>
+    <joint damping="0.2019" frictionloss="0.025" armature="0.01" limited="true"/>
     <default class="foot_contact">
       <geom type="sphere" size="0.005" rgba="0.9 0.3 0.2 1" friction="1.0 0.02 0.01"
             condim="3" solref="0.01 1"/>
+    </default>
+    <default class="leg_leg">
+      <pair condim="1"/>
     </default>
     <default class="ground">
       <geom type="plane" size="0.05 0.05 0.01" rgba="0.3 0.5 0.3 0.4" condim="3"
@@ -109,10 +146,10 @@
           <geom type="box" size="0.02 0.02 0.012" mass="0.1671"/>
           <body name="l_thigh" pos="0 0 0">
             <joint name="l_hip_pitch" axis="0 -1 0" range="-0.45 1.68"/>
-            <geom type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.022" mass="0.119"/>
+            <geom name="l_thigh" type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.022" mass="0.119"/>
             <body name="l_shank" pos="0 0 -0.093">
               <joint name="l_knee" axis="0 1 0" range="0 2.25"/>
-              <geom type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.02" mass="0.0703"/>
+              <geom name="l_shank" type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.02" mass="0.0703"/>
               <body name="l_ankle_link" pos="0 0 -0.093">
                 <joint name="l_ankle_pitch" axis="0 -1 0" range="-1.22 1.22"/>
                 <geom type="box" size="0.02 0.02 0.012" mass="0.1671"/>
@@ -142,10 +179,10 @@
           <geom type="box" size="0.02 0.02 0.012" mass="0.1671"/>
           <body name="r_thigh" pos="0 0 0">
             <joint name="r_hip_pitch" axis="0 -1 0" range="-0.45 1.68"/>
-            <geom type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.022" mass="0.119"/>
+            <geom name="r_thigh" type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.022" mass="0.119"/>
             <body name="r_shank" pos="0 0 -0.093">
               <joint name="r_knee" axis="0 1 0" range="0 2.25"/>
-              <geom type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.02" mass="0.0703"/>
+              <geom name="r_shank" type="capsule" fromto="0 0 -0.01 0 0 -0.083" size="0.02" mass="0.0703"/>
               <body name="r_ankle_link" pos="0 0 -0.093">
                 <joint name="r_ankle_pitch" axis="0 -1 0" range="-1.22 1.22"/>
                 <geom type="box" size="0.02 0.02 0.012" mass="0.1671"/>
@@ -186,6 +223,14 @@
     <pair geom1="r_toe_in" geom2="ground_r_toe_in"/>
     <pair geom1="r_heel_out" geom2="ground_r_heel_out"/>
     <pair geom1="r_heel_in" geom2="ground_r_heel_in"/>
+    <!-- leg against leg (see the header): every left segment against every right one -->
+    <pair class="leg_leg" geom1="l_thigh" geom2="r_thigh"/>
+    <pair class="leg_leg" geom1="l_thigh" geom2="r_shank"/>
+    <pair class="leg_leg" geom1="l_shank" geom2="r_thigh"/>
+    <pair class="leg_leg" geom1="l_shank" geom2="r_shank"/>
+    <pair class="leg_leg" geom1="l_shank" geom2="r_foot"/>
+    <pair class="leg_leg" geom1="r_shank" geom2="l_foot"/>
+    <pair class="leg_leg" geom1="l_foot" geom2="r_foot"/>
   </contact>
 
   <actuator>

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -28,6 +29,8 @@ FOOT_SPHERES: tuple[str, ...] = tuple(
     f"{leg}_{c}" for leg in LEGS for c in ("toe_out", "toe_in", "heel_out", "heel_in")
 )
 TORSO = "torso"
+# The leg geoms that collide with the other leg (models/darwin_op.xml, "Leg self-collision")
+LEG_GEOMS: tuple[str, ...] = ("thigh", "shank", "foot")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,11 +38,14 @@ class RobotIndex:
     """Static addresses into the model's arrays (numpy ints; fixed at trace time).
 
     leg_qpos, leg_ctrl, leg_range: [2 legs, 6 joints] in LEG_JOINTS order.
+    leg_geoms: [2 legs, 3] in LEG_GEOMS order; a contact is leg-leg when its geom1 is in one
+    row and its geom2 in the other (d.contact in MuJoCo C, d._impl.contact in MJX).
     """
 
     leg_qpos: np.ndarray  # int[2, 6]
     leg_ctrl: np.ndarray  # int[2, 6]
     leg_range: np.ndarray  # f[2, 6, 2] (rad)
+    leg_geoms: np.ndarray  # int[2, 3] colliding geoms of the left and right leg
     sphere_geoms: np.ndarray  # int[8]
     sphere_mocap: np.ndarray  # int[8] mocap index of each sphere's ground plane
     torso_body: int
@@ -79,6 +85,7 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
         leg_qpos=leg_qpos,
         leg_ctrl=leg_ctrl,
         leg_range=leg_range,
+        leg_geoms=np.array([[m.geom(f"{s}_{g}").id for g in LEG_GEOMS] for s in LEGS]),
         sphere_geoms=spheres,
         sphere_mocap=mocap,
         torso_body=m.body(TORSO).id,
@@ -87,3 +94,14 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
         gyro_adr=int(m.sensor_adr[m.sensor("gyro").id]),
         touch_adr=np.array([m.sensor_adr[m.sensor(f"{s}_touch").id] for s in LEGS]),
     )
+
+
+def leg_leg(idx: RobotIndex, geom1: Any, geom2: Any) -> Any:
+    """bool[...] which contacts are between the two legs, from their int[...] geom ids
+    (numpy or JAX arrays: MuJoCo C's d.contact.geom1/geom2 or MJX's d._impl.contact)."""
+    left, right = idx.leg_geoms
+
+    def on(g: Any, leg: np.ndarray) -> Any:
+        return (g[..., None] == leg).any(-1)
+
+    return (on(geom1, left) & on(geom2, right)) | (on(geom1, right) & on(geom2, left))

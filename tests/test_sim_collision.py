@@ -1,0 +1,129 @@
+"""Issue 10: the legs collide with each other, and the servos are the published MX-28.
+
+A crossed-leg pose (both hip rolls inward) must touch in MuJoCo C and in MJX, with a positive
+normal force once stepped; a standing pose must not. One small MJX compile (mjx.step, CPU).
+"""
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjxgp.sim import CPGConfig
+from mjxgp.sim.model import LEGS, MODEL_PATH, default_model, leg_leg, robot_index
+from mjxgp.sim.physics import initial_data
+
+CROSSED_ROLL = -0.48  # rad, both hips: the evolved champion of issue 10, feet moved inward
+
+
+def crossed(m: mujoco.MjModel) -> mujoco.MjData:
+    """The start posture with both hip rolls at CROSSED_ROLL, the servos holding it."""
+    idx = robot_index(m)
+    d = initial_data(m, "flat", CPGConfig())
+    roll = idx.leg_qpos[:, 1]
+    d.qpos[roll] = CROSSED_ROLL
+    d.ctrl[idx.leg_ctrl[:, 1]] = CROSSED_ROLL
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def c_leg_contacts(m: mujoco.MjModel, d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+    """(dist f[k], normal force f[k]) of the leg-leg contacts MuJoCo C found."""
+    c = d.contact[: d.ncon]
+    mask = leg_leg(robot_index(m), np.asarray(c.geom1), np.asarray(c.geom2))
+    return np.asarray(c.dist)[mask], d.efc_force[np.asarray(c.efc_address)[mask]]
+
+
+def test_leg_geoms_are_indexed_and_pairs_are_frictionless():
+    m = default_model()
+    idx = robot_index(m)
+    assert idx.leg_geoms.shape == (2, 3)
+    for side, row in zip(LEGS, idx.leg_geoms, strict=True):
+        assert [m.geom(g).name for g in row] == [f"{side}_thigh", f"{side}_shank", f"{side}_foot"]
+    legs = leg_leg(idx, m.pair_geom1, m.pair_geom2)
+    assert legs.sum() == 7
+    assert np.all(m.pair_dim[legs] == 1)  # one constraint row per contact (model header)
+    # arms, torso and head collide with nothing
+    for g in range(m.ngeom):
+        assert m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0
+
+
+def test_crossed_legs_collide_in_mujoco_c():
+    m = default_model()
+    d = crossed(m)
+    dist, _ = c_leg_contacts(m, d)
+    assert dist.size >= 1 and np.all(dist < 0)
+    mujoco.mj_step(m, d)
+    dist, force = c_leg_contacts(m, d)
+    assert dist.size >= 1 and np.any(force[dist < 0] > 0.1)  # N: the legs push apart
+
+
+def test_standing_has_no_leg_contact_in_mujoco_c():
+    m = default_model()
+    idx = robot_index(m)
+    d = initial_data(m, "flat", CPGConfig())
+    for _ in range(250):  # 1 s standing crouched, the servos holding the start posture
+        mujoco.mj_step(m, d)
+        assert c_leg_contacts(m, d)[0].size == 0
+    for side in range(2):  # and with straight legs
+        d.qpos[idx.leg_qpos[side]] = 0.0
+    mujoco.mj_forward(m, d)
+    assert c_leg_contacts(m, d)[0].size == 0
+
+
+def test_leg_contacts_in_mjx():
+    m = default_model()
+    idx = robot_index(m)
+    mx = mjx.put_model(m)
+    step = jax.jit(mjx.step)
+
+    def contacts(d: mujoco.MjData):
+        dx = step(mx, mjx.put_data(m, d))  # constraint forces of the state put in
+        c = dx._impl.contact
+        mask = np.asarray(leg_leg(idx, c.geom1, c.geom2))
+        dist = np.asarray(c.dist)[mask]
+        force = np.asarray(dx._impl.efc_force)[np.asarray(c.efc_address)[mask]]
+        return dist, force, dx
+
+    dist, force, dx = contacts(crossed(m))
+    assert dist.size == 12  # the fixed contact slots of the 7 pairs (model header)
+    assert np.any(dist < 0)
+    assert np.all(force[dist < 0] > 0) and np.any(force > 0.1)
+    assert np.all(force[dist > 0] == 0)
+    # MJX has the servo's static friction too: one frictionloss row per joint
+    kinds = np.asarray(dx._impl.efc_type)
+    assert (kinds == mujoco.mjtConstraint.mjCNSTR_FRICTION_DOF).sum() == 20
+
+    dist, force, _ = contacts(initial_data(m, "flat", CPGConfig()))
+    assert np.all(dist > 0.005) and np.all(force == 0)
+
+
+def test_servo_is_the_published_mx28():
+    m = default_model()
+    hinge = m.jnt_type == mujoco.mjtJoint.mjJNT_HINGE
+    dof = m.jnt_dofadr[hinge]
+    assert hinge.sum() == 20
+    np.testing.assert_allclose(m.actuator_forcerange, [[-2.5, 2.5]] * 20)  # stall torque
+    np.testing.assert_allclose(m.actuator_gainprm[:, 0], 20.0)  # kp (ours)
+    np.testing.assert_allclose(m.dof_frictionloss[dof], 0.025)  # static friction
+    np.testing.assert_allclose(m.dof_armature[dof], 0.01)
+    # torque-speed line through the stall torque and the no-load speed, friction included
+    np.testing.assert_allclose((2.5 - 0.025) / m.dof_damping[dof], 12.26, rtol=1e-3)
+
+
+def test_servo_no_load_speed():
+    """A servo at full error with nothing to move but its link (torso fixed in the air, no
+    gravity) settles at the published no-load speed of 12.26 rad/s."""
+    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+    spec.option.gravity = [0, 0, 0]
+    spec.delete(spec.joint("root"))
+    spec.body("torso").pos = [0, 0, 1.5]
+    spec.joint("head_pan").range = [-100, 100]
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    q, v = m.jnt_qposadr[m.joint("head_pan").id], m.jnt_dofadr[m.joint("head_pan").id]
+    for _ in range(250):
+        d.ctrl[m.actuator("head_pan").id] = d.qpos[q] + 1.0  # 8x the error that saturates
+        mujoco.mj_step(m, d)
+    assert d.qvel[v] == pytest.approx(12.26, abs=0.05)
