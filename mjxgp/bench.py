@@ -36,12 +36,12 @@ from mjxgp.gp.bench import interpreter_throughput
 from mjxgp.sim import SCENARIOS, SimConfig, gait, gp_rhs, make_evaluator
 from mjxgp.sim.cpg import controller_step, initial_z
 from mjxgp.sim.fitness import fitness
-from mjxgp.sim.model import robot_index
+from mjxgp.sim.model import MODEL_PATH, robot_index
 from mjxgp.sim.physics import build_model, fallen, initial_data
 from mjxgp.sim.rollout import lowered_rhs
 from mjxgp.sim.terrain import terrain_id
 
-PARTS = ("mjx", "c", "interpreter", "variation", "breakdown", "scaling", "fidelity")
+PARTS = ("mjx", "c", "interpreter", "variation", "breakdown", "scaling", "fidelity", "physics")
 DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
 
 
@@ -55,6 +55,9 @@ class BenchConfig:
     # scaling: per-step latency of the MJX evaluation against the number of worlds
     scaling_populations: tuple[int, ...] = (8, 64, 512, 2048, 8192)
     c_threads: int = 0  # 0: every CPU core
+    # physics: one physics step of the robot model's variants (issue 10), at these world counts
+    physics_worlds: tuple[int, ...] = (64,)
+    physics_steps: int = 300
     # fidelity: the MuJoCo C settings `sim` is checked against (a fine step, a converged solver)
     reference: SimConfig = SimConfig(timestep=0.001, iterations=100, ls_iterations=50)
     # instead of the seeds and random individuals: a run folder (the population of its newest
@@ -402,6 +405,131 @@ def bench_variation(cfg: BenchConfig, programs: Any) -> dict[str, Any]:
     return t
 
 
+def physics_variants(sim: SimConfig) -> dict[str, mujoco.MjModel]:
+    """The robot model as is and without the parts issue 10 added, each at `sim`'s settings:
+    no_pairs (no leg-leg contact pairs), no_servo (the earlier servo: joint damping 0.1, no
+    frictionloss) and before (both removed: the model before issue 10)."""
+    base = build_model(sim)
+
+    def variant(pairs: bool, servo: bool) -> mujoco.MjModel:
+        spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+        if not pairs:
+            for p in [p for p in spec.pairs if p.classname.name == "leg_leg"]:
+                spec.delete(p)
+        if not servo:
+            for j in spec.joints:
+                if j.type == mujoco.mjtJoint.mjJNT_HINGE:
+                    j.damping = np.array([0.1, *j.damping[1:]])  # linear term first
+                    j.frictionloss = 0.0
+        m = spec.compile()
+        m.opt.timestep, m.opt.iterations = base.opt.timestep, base.opt.iterations
+        m.opt.ls_iterations = base.opt.ls_iterations
+        return m
+
+    return {
+        "as_is": base,
+        "no_pairs": variant(False, True),
+        "no_servo": variant(True, False),
+        "before": variant(False, False),
+    }
+
+
+def _physics_mjx(m: mujoco.MjModel, d0: mujoco.MjData, worlds: int, steps: int) -> Callable:
+    """A call that runs a jitted lax.scan of `steps` vmapped mjx.step over `worlds` copies of
+    d0 (compiled here)."""
+    from mujoco import mjx
+
+    mx = mjx.put_model(m)
+    dx = jax.tree.map(lambda a: jnp.broadcast_to(a, (worlds, *a.shape)), mjx.put_data(m, d0))
+    step = jax.vmap(mjx.step, in_axes=(None, 0))
+    run = jax.jit(lambda d: jax.lax.scan(lambda dd, _: (step(mx, dd), None), d, None, steps)[0])
+    jax.block_until_ready(run(dx))
+    return lambda: jax.block_until_ready(run(dx).qpos)
+
+
+def _physics_c(m: mujoco.MjModel, d0: mujoco.MjData, worlds: int, steps: int, threads: int):
+    """A call that runs mujoco.rollout of `steps` steps of `worlds` copies of d0, ctrl held."""
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.zeros(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d0, state0, spec)
+    datas = [mujoco.MjData(m) for _ in range(threads)]
+    for d in datas:  # flat ground: the contact planes stay where the start put them
+        d.mocap_pos[:], d.mocap_quat[:] = d0.mocap_pos, d0.mocap_quat
+    ctrl = np.broadcast_to(d0.ctrl, (worlds, steps, m.nu)).copy()
+    init = np.tile(state0, (worlds, 1))
+    return lambda: mujoco.rollout.rollout(m, datas, init, ctrl, persistent_pool=True)
+
+
+def bench_physics(cfg: BenchConfig) -> dict[str, Any]:
+    """Cost of one physics step of each model variant (physics_variants), standing on flat
+    ground with the servos holding the start posture: MJX as a jitted lax.scan of
+    `physics_steps` vmapped mjx.step over each of `physics_worlds` worlds (no controller, no
+    ground placing), and MuJoCo C as mujoco.rollout of as many worlds on `c_threads` threads.
+    Everything is compiled and warmed up first; then each repeat times every variant once, in
+    turn, so that a load change on the machine falls on all of them alike. Ratios of medians
+    are against no_pairs (the servo as is) and before (the model before issue 10)."""
+    from mujoco import mjx
+
+    steps, threads = cfg.physics_steps, cfg.c_threads or os.cpu_count() or 1
+    calls: dict[tuple[str, str, int], Callable[[], Any]] = {}
+    rows = {}
+    for name, m in physics_variants(cfg.sim).items():
+        d0 = initial_data(m, "flat", cfg.sim.cpg)
+        impl = mjx.put_data(m, d0)._impl  # MJX's fixed contact slots and constraint rows
+        rows[name] = {
+            "variant": name,
+            "ncon_mjx": int(impl.contact.dist.shape[0]),
+            "nefc_mjx": int(impl.efc_J.shape[0]),
+        }
+        for n in cfg.physics_worlds:
+            print(f"[bench] physics: compiling {name}, {n} worlds", flush=True)
+            calls[name, "mjx", n] = _physics_mjx(m, d0, n, steps)
+            calls[name, "c", n] = _physics_c(m, d0, n, steps, threads)
+            calls[name, "c", n]()  # warm-up (thread pool, caches)
+    times: dict[tuple[str, str, int], list[float]] = {k: [] for k in calls}
+    for _ in range(cfg.repeats):
+        for key, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            times[key].append(time.perf_counter() - t0)
+    for (name, sim, n), ts in times.items():
+        rows[name][f"{sim}_{n}"] = {
+            "median_s": statistics.median(ts),
+            "times_s": ts,
+            "step_ms": 1e3 * statistics.median(ts) / steps,
+        }
+    for (name, sim, n), _ in times.items():
+        r = rows[name][f"{sim}_{n}"]
+        for base in ("no_pairs", "before"):
+            r[f"over_{base}"] = r["median_s"] / rows[base][f"{sim}_{n}"]["median_s"]
+    return {
+        "steps": steps,
+        "worlds": list(cfg.physics_worlds),
+        "c_threads": threads,
+        "rows": list(rows.values()),
+    }
+
+
+def physics_table(res: dict[str, Any]) -> list[str]:
+    """bench_physics as table lines: ms per batch step and the ratios, per variant and size."""
+    lines = [
+        f"physics: {res['steps']} steps; ms per batch step (x no_pairs, x before); "
+        f"C on {res['c_threads']} threads",
+        f"{'variant':<10} {'ncon':>5} {'nefc':>5} {'worlds':>7} {'MJX':>24} {'MuJoCo C':>24}",
+    ]
+    for row in res["rows"]:
+        for n in res["worlds"]:
+            cells = [
+                f"{r['step_ms']:8.3f} ({r['over_no_pairs']:.2f}x, {r['over_before']:.2f}x)"
+                for r in (row[f"mjx_{n}"], row[f"c_{n}"])
+            ]
+            lines.append(
+                f"{row['variant']:<10} {row['ncon_mjx']:>5} {row['nefc_mjx']:>5} {n:>7} "
+                f"{cells[0]:>24} {cells[1]:>24}"
+            )
+    return lines
+
+
 def machine() -> dict[str, str]:
     cpu = platform.processor() or ""
     try:
@@ -448,6 +576,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             out["scaling"] = bench_scaling(cfg, horizon)
         elif part == "fidelity":
             out["fidelity"] = bench_fidelity(cfg, programs, horizon)
+        elif part == "physics":
+            out["physics"] = bench_physics(cfg)
     if "mjx" in out and "median_s" in out.get("c", {}):
         out["mjx_over_c"] = out["mjx"]["sim_seconds_per_s"] / out["c"]["sim_seconds_per_s"]
     return out
@@ -515,6 +645,8 @@ def table(res: dict[str, Any]) -> str:
                 f"{100 * f['same_fall']:.0f} %; fitness rank correlation "
                 f"{f['fitness_rank_correlation']:.3f}"
             )
+    if "physics" in res:
+        lines += physics_table(res["physics"])
     if "mjx_over_c" in res:
         lines.append(f"MJX / MuJoCo C throughput: {res['mjx_over_c']:.2f}x")
     return "\n".join(lines)

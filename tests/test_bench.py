@@ -49,3 +49,16 @@ def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
 
     c = bench.c_outcomes(progs, 1.0, sim, cfg.gp)
     assert np.max(np.abs(c["forward"])) > 0.005  # it moved, so the agreement means something
+
+
+def test_physics_variants_remove_what_issue_10_added() -> None:
+    v = bench.physics_variants(SimConfig())
+    assert list(v) == ["as_is", "no_pairs", "no_servo", "before"]
+    pairs = {k: m.npair for k, m in v.items()}
+    assert pairs == {"as_is": 15, "no_pairs": 8, "no_servo": 15, "before": 8}
+    hinge = v["as_is"].jnt_dofadr[v["as_is"].jnt_type == 3]
+    for k, m in v.items():
+        servo = k in ("as_is", "no_pairs")
+        assert np.all(m.dof_frictionloss[hinge] == (0.025 if servo else 0.0))
+        assert np.allclose(m.dof_damping[hinge], 0.2019 if servo else 0.1)
+        assert m.opt.timestep == 0.004 and m.opt.iterations == 1
