@@ -35,9 +35,10 @@
   Explicit <pair>s, left against right: thigh-thigh, shank-shank, thigh-shank both ways
   (capsule-capsule, 1 contact each in MJX), shank-foot both ways (capsule-box, 2 each) and
   foot-foot (box-box, 4): 12 contact slots, 7 pairs, the leg's own visual geoms (the foot box
-  is [W]'s). Left out: thigh against foot (11 cm apart standing; a foot reaches the other thigh
-  only after the shanks have met), the hip links, arms, torso and head (they stay
-  non-colliding). condim 1 (frictionless): leg-leg contact is to forbid interpenetration, and
+  is [W]'s; box-box is MJX's dearest test, but timed it added about 2 % to a step, see
+  BENCHMARKS.md, and a capsule would leave most of the sole's width uncovered). Left out:
+  thigh against foot (11 cm apart standing; a foot reaches the other thigh only after the
+  shanks have met), the hip links, arms, torso and head (they stay non-colliding). condim 1 (frictionless): leg-leg contact is to forbid interpenetration, and
   MJX pays for every allocated contact at every step whether touching or not, so 1 row each
   instead of 4 for pyramidal friction (condim 3). Clearances: 24 mm foot-foot, 30 mm thigh-
   thigh, 34 mm shank-shank with the legs straight or crouched; touching needs toes turned in or
