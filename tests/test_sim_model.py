@@ -112,7 +112,9 @@ def test_scenarios_build_and_bad_input_names_the_field():
     with pytest.raises(ValueError, match="duration_s"):
         Scenario(duration_s=-1.0)
     with pytest.raises(ValueError, match="control_dt"):
-        SimConfig(cpg=CPGConfig(control_dt=0.021))
+        CPGConfig(control_dt=0.021)  # no whole number of control periods per cycle
+    with pytest.raises(ValueError, match="control_dt"):
+        SimConfig(cpg=CPGConfig(control_dt=0.01))  # 2.5 physics steps of 4 ms
 
 
 def test_down_slope_starts_on_the_plateau():

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -29,6 +30,8 @@ FOOT_SPHERES: tuple[str, ...] = tuple(
 )
 TORSO = "torso"
 SPEED_LIMIT = "servo_no_load_speed"  # <numeric> in the model: the MX-28's no-load speed (rad/s)
+# The leg geoms that collide with the other leg (models/darwin_op.xml, "Leg self-collision")
+LEG_GEOMS: tuple[str, ...] = ("thigh", "shank", "foot")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,11 +39,14 @@ class RobotIndex:
     """Static addresses into the model's arrays (numpy ints; fixed at trace time).
 
     leg_qpos, leg_ctrl, leg_range: [2 legs, 6 joints] in LEG_JOINTS order.
+    leg_geoms: [2 legs, 3] in LEG_GEOMS order; a contact is leg-leg when its geom1 is in one
+    row and its geom2 in the other (d.contact in MuJoCo C, d._impl.contact in MJX).
     """
 
     leg_qpos: np.ndarray  # int[2, 6]
     leg_ctrl: np.ndarray  # int[2, 6]
     leg_range: np.ndarray  # f[2, 6, 2] (rad)
+    leg_geoms: np.ndarray  # int[2, 3] colliding geoms of the left and right leg
     sphere_geoms: np.ndarray  # int[8]
     sphere_mocap: np.ndarray  # int[8] mocap index of each sphere's ground plane
     torso_body: int
@@ -49,7 +55,6 @@ class RobotIndex:
     gyro_adr: int
     touch_adr: np.ndarray  # int[2] (left, right)
     leg_dof: np.ndarray  # int[2, 6] qvel addresses of the leg joints
-    leg_pairs: np.ndarray  # int[K, 2] geom ids of the leg-against-leg contact pairs
     torque_limit: float  # N m, the servos' stall torque (actuator forcerange)
     speed_limit: float  # rad/s, the servos' no-load speed (custom numeric in the model)
 
@@ -80,8 +85,6 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
     leg_range = np.array([[m.jnt_range[jnt(n)] for n in row] for row in leg])
     spheres = np.array([m.geom(n).id for n in FOOT_SPHERES])
     mocap = np.array([m.body_mocapid[m.body(f"ground_{n}").id] for n in FOOT_SPHERES])
-    pairs = np.stack([m.pair_geom1, m.pair_geom2], -1).reshape(-1, 2)
-    leg_pairs = pairs[~np.isin(pairs, spheres).any(-1)]
     leg_dof = np.array([[m.jnt_dofadr[jnt(n)] for n in row] for row in leg])
     force = m.actuator_forcerange[leg_ctrl.ravel()]
     if not np.allclose(force, force[0, 1] * np.array([-1.0, 1.0])):
@@ -90,6 +93,7 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
         leg_qpos=leg_qpos,
         leg_ctrl=leg_ctrl,
         leg_range=leg_range,
+        leg_geoms=np.array([[m.geom(f"{s}_{g}").id for g in LEG_GEOMS] for s in LEGS]),
         sphere_geoms=spheres,
         sphere_mocap=mocap,
         torso_body=m.body(TORSO).id,
@@ -98,7 +102,17 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
         gyro_adr=int(m.sensor_adr[m.sensor("gyro").id]),
         touch_adr=np.array([m.sensor_adr[m.sensor(f"{s}_touch").id] for s in LEGS]),
         leg_dof=leg_dof,
-        leg_pairs=leg_pairs,
         torque_limit=float(force[0, 1]),
         speed_limit=float(m.numeric(SPEED_LIMIT).data[0]),
     )
+
+
+def leg_leg(idx: RobotIndex, geom1: Any, geom2: Any) -> Any:
+    """bool[...] which contacts are between the two legs, from their int[...] geom ids
+    (numpy or JAX arrays: MuJoCo C's d.contact.geom1/geom2 or MJX's d._impl.contact)."""
+    left, right = idx.leg_geoms
+
+    def on(g: Any, leg: np.ndarray) -> Any:
+        return (g[..., None] == leg).any(-1)
+
+    return (on(geom1, left) & on(geom2, right)) | (on(geom1, right) & on(geom2, left))

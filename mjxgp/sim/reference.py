@@ -23,7 +23,7 @@ from mjxgp.sim.cpg import (
     normalise_sensors,
     program_inputs,
 )
-from mjxgp.sim.model import RobotIndex, robot_index
+from mjxgp.sim.model import RobotIndex, leg_leg, robot_index
 from mjxgp.sim.physics import (
     TORQUE_LIMIT_SHARE,
     SimConfig,
@@ -65,22 +65,20 @@ def _controller(rhs, params, z, k, sensors, leg_range, cpg):
     return (*controller_step(rhs, params, z, k, sensors, leg_range, cpg), inputs)
 
 
-def leg_contact_force(m: mujoco.MjModel, d: mujoco.MjData, leg_pairs: np.ndarray) -> float:
-    """The summed normal force (N) of the contacts between the two legs (leg_pairs int[K, 2])."""
+def leg_contact_force(m: mujoco.MjModel, d: mujoco.MjData, idx: RobotIndex) -> float:
+    """The summed normal force (N) of the contacts between the two legs."""
     total, f = 0.0, np.zeros(6)
-    pairs = {tuple(p) for p in leg_pairs} | {tuple(p[::-1]) for p in leg_pairs}
-    for i in range(d.ncon):
-        c = d.contact[i]
-        if (c.geom1, c.geom2) in pairs and c.dist < 0:
-            mujoco.mj_contactForce(m, d, i, f)
-            total += f[0]
+    con = d.contact
+    for i in np.flatnonzero(leg_leg(idx, con.geom1, con.geom2) & (con.dist < 0)):
+        mujoco.mj_contactForce(m, d, int(i), f)
+        total += f[0]
     return total
 
 
 def _servo_stats(m: mujoco.MjModel, d: mujoco.MjData, idx: RobotIndex) -> tuple:
     speed = np.abs(d.qvel[idx.leg_dof])
     at_torque = np.abs(d.actuator_force[idx.leg_ctrl]) >= TORQUE_LIMIT_SHARE * idx.torque_limit
-    force = leg_contact_force(m, d, idx.leg_pairs)
+    force = leg_contact_force(m, d, idx)
     return force, at_torque.mean(), (speed >= idx.speed_limit).mean(), speed
 
 

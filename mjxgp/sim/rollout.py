@@ -27,7 +27,7 @@ from mjxgp.sim.cpg import (
     program_inputs,
 )
 from mjxgp.sim.fitness import fitness
-from mjxgp.sim.model import robot_index
+from mjxgp.sim.model import RobotIndex, leg_leg, robot_index
 from mjxgp.sim.physics import TORQUE_LIMIT_SHARE, SimConfig, build_model, fallen, initial_data
 from mjxgp.sim.scenario import Scenario
 from mjxgp.sim.terrain import contact_planes, terrain_id
@@ -97,18 +97,14 @@ def normal_rows(mx: mjx.Model, d: mjx.Data) -> tuple[np.ndarray, np.ndarray]:
 
 
 def leg_contact_force(
-    d: mjx.Data, leg_pairs: jax.Array, contact_rows: tuple[np.ndarray, np.ndarray]
+    d: mjx.Data, idx: RobotIndex, contact_rows: tuple[np.ndarray, np.ndarray]
 ) -> jax.Array:
-    """f32: the summed normal force (N) of the contacts between the two legs (leg_pairs
-    int[K, 2] geom ids, either order)."""
+    """f32: the summed normal force (N) of the contacts between the two legs."""
     con = d._impl.contact
-    if leg_pairs.shape[0] == 0:
-        return jnp.float32(0.0)
-    g = jnp.stack([con.geom1, con.geom2], -1)[:, None, :]  # [ncon, 1, 2]
-    leg = jnp.any(jnp.all(g == leg_pairs, -1) | jnp.all(g == leg_pairs[:, ::-1], -1), -1)
     rows, weight = contact_rows
     normal = jnp.sum(d._impl.efc_force[rows] * weight, -1)
-    return jnp.sum(jnp.where(leg & (con.dist < 0), normal, 0.0))
+    touching = leg_leg(idx, con.geom1, con.geom2) & (con.dist < 0)
+    return jnp.sum(jnp.where(touching, normal, 0.0))
 
 
 def gp_rhs(programs: Programs, inputs: jax.Array, cfg: GPConfig = GPConfig()) -> jax.Array:
@@ -165,7 +161,7 @@ def make_evaluator(
     spheres, mocap = jnp.asarray(idx.sphere_geoms), jnp.asarray(idx.sphere_mocap)
     max_forward = np.inf if scenario.max_forward_m is None else scenario.max_forward_m
     torso, feet = idx.torso_body, jnp.asarray(idx.foot_bodies)
-    leg_dof, leg_pairs = jnp.asarray(idx.leg_dof.ravel()), jnp.asarray(idx.leg_pairs)
+    leg_dof = jnp.asarray(idx.leg_dof.ravel())
     contact_rows = normal_rows(mx, mjx.make_data(m))
 
     def physics_step(d: mjx.Data, terrain: jax.Array) -> mjx.Data:
@@ -177,7 +173,7 @@ def make_evaluator(
 
     def servo_stats(d: mjx.Data) -> tuple[jax.Array, ...]:
         """What a physics step says of the robot's plausibility (see Trajectory)."""
-        force = leg_contact_force(d, leg_pairs, contact_rows)
+        force = leg_contact_force(d, idx, contact_rows)
         speed = jnp.abs(d.qvel[leg_dof])
         at_torque = jnp.abs(d.actuator_force[leg_ctrl]) >= TORQUE_LIMIT_SHARE * idx.torque_limit
         at_speed = speed >= idx.speed_limit
