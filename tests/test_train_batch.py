@@ -36,7 +36,9 @@ def _latest(folder: Path) -> tuple[dict, dict]:
     cfg = C.load_config([f"resume={folder}"])
     from mjxgp import evolve
 
-    like = evolve.to_tree(evolve.jit_init(cfg, evolve.initial_key(cfg), train.seed_programs(cfg)))
+    # jit_init returns (state, init stats): the state is what a checkpoint holds
+    state = evolve.jit_init(cfg, evolve.initial_key(cfg), train.seed_programs(cfg))[0]
+    like = evolve.to_tree(state)
     got = train.restore_latest(folder, like)
     assert got is not None
     return got
