@@ -21,6 +21,8 @@ import zlib
 from collections.abc import Sequence
 from pathlib import Path, PurePosixPath
 
+from mjxgp import fsio
+
 SUFFIXES = (".tar.gz", ".tgz")
 _ORBAX_TMP = ".orbax-checkpoint-tmp"  # a save in flight (or cut by a kill): never packed
 
@@ -58,25 +60,13 @@ def _files(folder: Path) -> list[Path]:
         dirnames[:] = sorted(d for d in dirnames if _ORBAX_TMP not in d)
         here = Path(dirpath)
         for name in [*dirnames, *sorted(filenames)]:
+            if fsio.is_temporary(name):  # the litter of a killed write: not part of the run
+                continue
             p = here / name
             if p.is_symlink() or not (p.is_file() or p.is_dir()):
                 raise ArchiveError(f"{folder}: {p.relative_to(folder)} is a link or special file")
             out.append(p)
     return sorted(out)
-
-
-def _claim(tmp: Path, dest: Path) -> None:
-    """Give the complete ``tmp`` the name ``dest``, failing if ``dest`` appeared meanwhile."""
-    try:
-        os.link(tmp, dest)  # atomic and never replaces
-    except FileExistsError:
-        raise ArchiveError(f"{dest} exists; not overwritten") from None
-    except OSError:  # a file system without hard links
-        if dest.exists():
-            raise ArchiveError(f"{dest} exists; not overwritten") from None
-        os.replace(tmp, dest)
-        return
-    tmp.unlink()
 
 
 def pack(folder: str | Path, dest: str | Path | None = None) -> Path:
@@ -96,17 +86,17 @@ def pack(folder: str | Path, dest: str | Path | None = None) -> Path:
         raise ArchiveError(f"{dest} exists; not overwritten")
     dest.parent.mkdir(parents=True, exist_ok=True)
     files = _files(folder)
-    tmp = dest.with_name(f".{dest.name}.tmp-{os.getpid()}")
     try:
-        with tarfile.open(tmp, "w:gz") as tar:
+        # fsio: written under a temporary name, fsynced, then linked (never replacing): an
+        # error or a kill mid-write leaves no half archive
+        with fsio.atomic_path(dest, replace=False) as tmp, tarfile.open(tmp, "w:gz") as tar:
             tar.add(folder, arcname=folder.name, recursive=False)
             for p in files:
                 tar.add(
                     p, arcname=f"{folder.name}/{p.relative_to(folder).as_posix()}", recursive=False
                 )
-        _claim(tmp, dest)
-    finally:
-        tmp.unlink(missing_ok=True)  # an error or a kill mid-write leaves no half archive
+    except FileExistsError:
+        raise ArchiveError(f"{dest} exists; not overwritten") from None
     return dest
 
 
