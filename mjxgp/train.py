@@ -5,6 +5,7 @@ All I/O lives here; the evolution itself is the pure :func:`mjxgp.evolve.step`.
 
 Run folder layout::
 
+    .mjxgp-run           marker of a run folder (``overwrite=true`` replaces only those)
     config.json          resolved TrainConfig (``resume=`` reads it back)
     checkpoints/<g>/     orbax: state = EvolutionState at generation g (population g, not yet
                          evaluated, the key that varies it, the evaluation of population g - 1
@@ -15,8 +16,11 @@ Run folder layout::
     summary.json         the best individual of each (run, controller) over the evaluated
                          generations, and whether the run finished (``finished``)
 
-A checkpoint is written after the logs of its generations, so on resume the logs are cut back
-to the checkpoint and the rerun generations are logged again, once.
+A checkpoint is written after the logs of its generations (event files fsynced), so on resume
+the logs are cut back to the checkpoint and the rerun generations are logged again, once; the
+event files get a purge step, so TensorBoard hides what is rewritten. Every file but the event
+files is written through :mod:`mjxgp.fsio` (temporary file, fsync, rename): a kill at any
+instant leaves the old or the new version of each file.
 
 Exit status: 0 the run finished; 2 bad settings or a bad archive (nothing was started);
 75 (EX_TEMPFAIL) stopped at ``budget_s`` with a checkpoint, not finished: resume it;
@@ -29,26 +33,30 @@ import dataclasses
 import datetime as dt
 import functools
 import hashlib
+import io
 import json
 import math
+import os
 import shutil
 import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import jax
 import numpy as np
 
 from mjxgp import config as C
+from mjxgp import fsio
 from mjxgp.config import ConfigError, TrainConfig
 
 MakeEvaluate = Callable[[TrainConfig], Any]
 """``cfg -> evaluate_fn``, the seam where tests inject a fake simulator."""
 
 CHECKPOINT_DIR = "checkpoints"
+RUN_MARKER = ".mjxgp-run"  # written into every run folder this project creates
 EXIT_FINISHED = 0
 EXIT_BAD_SETTINGS = 2
 EXIT_RESUME = 75  # EX_TEMPFAIL of sysexits.h: "try again", here "resume me"
@@ -213,7 +221,8 @@ def check_programs(tree: dict[str, Any], cfg: TrainConfig) -> None:
 
 
 def _truncate_jsonl(path: Path, generation: int) -> None:
-    """Keep only the records of generations before ``generation``."""
+    """Keep only the records of generations before ``generation`` (atomically: a kill here
+    leaves the whole old file)."""
     if not path.exists():
         return
     keep = []
@@ -221,9 +230,9 @@ def _truncate_jsonl(path: Path, generation: int) -> None:
         try:
             if json.loads(line)["generation"] < generation:
                 keep.append(line)
-        except (json.JSONDecodeError, KeyError):
-            continue  # a line cut by a kill
-    path.write_text("".join(k + "\n" for k in keep))
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue  # a line cut by a kill (before writes were atomic) or foreign
+    fsio.atomic_write_text(path, "".join(k + "\n" for k in keep))
 
 
 # --------------------------------------------------------------------------------------------
@@ -248,21 +257,54 @@ def _fmt_time(s: float) -> str:
     return f"{h}h{rem // 60:02d}m{rem % 60:02d}s" if h else f"{rem // 60}m{rem % 60:02d}s"
 
 
+class EventFile:
+    """A TensorBoard event file written synchronously: when :meth:`flush` returns, every scalar
+    added is on disk (fsynced). tensorboardX's SummaryWriter queues events to a writer thread
+    that its flush does not wait for, so its events could lag a committed checkpoint.
+
+    Opens with a purge step (a SessionLog START at ``purge_step``): TensorBoard then hides the
+    events of the folder's earlier files at steps >= ``purge_step``, which a resume rewrites.
+    """
+
+    def __init__(self, logdir: Path, purge_step: int) -> None:
+        from tensorboardX.event_file_writer import EventsWriter
+        from tensorboardX.proto.event_pb2 import Event, SessionLog
+
+        logdir.mkdir(parents=True, exist_ok=True)
+        # unique per command and in time order by name (TensorBoard reads files sorted by name):
+        # EventsWriter names files by the second, and two commands in one second would
+        # otherwise truncate each other's file
+        self._w = EventsWriter(str(logdir / "events"), f".{time.time_ns()}.{os.getpid()}")
+        start = SessionLog(status=SessionLog.START)
+        self._w.write_event(Event(wall_time=time.time(), step=purge_step, session_log=start))
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        from tensorboardX.proto.event_pb2 import Event
+        from tensorboardX.summary import scalar
+
+        self._w.write_event(Event(wall_time=time.time(), step=step, summary=scalar(tag, value)))
+
+    def flush(self) -> None:
+        self._w.flush()  # file flush and fsync
+
+    def close(self) -> None:
+        self._w.flush()
+        self._w.close()
+
+
 class _Logs:
     """Event files, JSON lines and the progress line of one command."""
 
     def __init__(self, cfg: TrainConfig, folder: Path, start: int, init: Any) -> None:
-        from tensorboardX import SummaryWriter
-
         self.cfg, self.folder, self.init = cfg, folder, init
         # replays repeat stored fitnesses bit for bit only on the same kind of device
         self.device = jax.local_devices()[0].device_kind
         for name in ("best.jsonl", "metrics.jsonl"):
             _truncate_jsonl(folder / name, start)
+        # purge from `start` always, 0 included: a resume with no usable checkpoint rewrites
+        # generation 0, whose old events must not show twice
         self.writers = {
-            (r, c): SummaryWriter(
-                str(folder / "tb" / f"run{cfg.first_run + r}_c{c}"), purge_step=start or None
-            )
+            (r, c): EventFile(folder / "tb" / f"run{cfg.first_run + r}_c{c}", start)
             for r in range(cfg.runs)
             for c in cfg.controllers
         }
@@ -271,58 +313,57 @@ class _Logs:
         cfg = self.cfg
         m = jax.tree.map(np.asarray, m)
         g = int(m.generation)
-        with (
-            open(self.folder / "best.jsonl", "a") as fb,
-            open(self.folder / "metrics.jsonl", "a") as fm,
-        ):
-            for r in range(cfg.runs):
-                for ci, c in enumerate(cfg.controllers):
-                    run = cfg.first_run + r
-                    stats = {
-                        "best_fitness": float(m.best[r, ci]),
-                        "mean_fitness": float(m.mean[r, ci]),
-                        "median_fitness": float(m.median[r, ci]),
-                        "best_forward_m": float(np.mean(m.best_forward[r, ci])),
-                        "best_lateral_m": float(np.mean(m.best_lateral[r, ci])),
-                        "fall_rate": float(m.fall_rate[r, ci]),
-                        "nan_rate": float(m.nan_rate[r, ci]),
-                        "mean_program_length": float(m.mean_length[r, ci]),
-                        "evaluations_per_s": evals_per_s,
-                    }
-                    if m.variation is not None:  # gp.VariationStats: what the limits rejected
-                        stats.update(
-                            {
-                                f"variation_{f.name}": float(getattr(m.variation, f.name)[r, ci])
-                                for f in dataclasses.fields(m.variation)
-                            }
-                        )
-                    w = self.writers[(r, c)]
-                    for k, v in stats.items():
-                        w.add_scalar(k, v, g)
-                    head = {"generation": g, "run": run, "controller": c}
-                    rec = {**head, **stats, "seconds": seconds, "device": self.device}
-                    if g == 0:  # how generation 0 was made feasible (evolve.InitStats)
-                        rec.update(
-                            {
-                                f"init_{f.name}": np.asarray(getattr(self.init, f.name))[
-                                    r, ci
-                                ].item()
-                                for f in dataclasses.fields(self.init)
-                            }
-                        )
-                    fm.write(json.dumps(rec) + "\n")
-                    best = {
-                        **head,
-                        "fitness": float(m.best[r, ci]),
-                        "index": int(m.best_index[r, ci]),
-                        "forward_m": m.best_forward[r, ci].tolist(),
-                        "lateral_m": m.best_lateral[r, ci].tolist(),
-                        "fell": m.best_fell[r, ci].tolist(),
-                        **_individual(m.best_programs, r, ci),
-                    }
-                    fb.write(json.dumps(best) + "\n")
-        for w in self.writers.values():
+        # each file gets one atomic append per generation: a kill never leaves a cut line
+        fb, fm = io.StringIO(), io.StringIO()
+        for r in range(cfg.runs):
+            for ci, c in enumerate(cfg.controllers):
+                run = cfg.first_run + r
+                stats = {
+                    "best_fitness": float(m.best[r, ci]),
+                    "mean_fitness": float(m.mean[r, ci]),
+                    "median_fitness": float(m.median[r, ci]),
+                    "best_forward_m": float(np.mean(m.best_forward[r, ci])),
+                    "best_lateral_m": float(np.mean(m.best_lateral[r, ci])),
+                    "fall_rate": float(m.fall_rate[r, ci]),
+                    "nan_rate": float(m.nan_rate[r, ci]),
+                    "mean_program_length": float(m.mean_length[r, ci]),
+                    "evaluations_per_s": evals_per_s,
+                }
+                if m.variation is not None:  # gp.VariationStats: what the limits rejected
+                    stats.update(
+                        {
+                            f"variation_{f.name}": float(getattr(m.variation, f.name)[r, ci])
+                            for f in dataclasses.fields(m.variation)
+                        }
+                    )
+                w = self.writers[(r, c)]
+                for k, v in stats.items():
+                    w.add_scalar(k, v, g)
+                head = {"generation": g, "run": run, "controller": c}
+                rec = {**head, **stats, "seconds": seconds, "device": self.device}
+                if g == 0:  # how generation 0 was made feasible (evolve.InitStats)
+                    rec.update(
+                        {
+                            f"init_{f.name}": np.asarray(getattr(self.init, f.name))[r, ci].item()
+                            for f in dataclasses.fields(self.init)
+                        }
+                    )
+                fm.write(json.dumps(rec) + "\n")
+                best = {
+                    **head,
+                    "fitness": float(m.best[r, ci]),
+                    "index": int(m.best_index[r, ci]),
+                    "forward_m": m.best_forward[r, ci].tolist(),
+                    "lateral_m": m.best_lateral[r, ci].tolist(),
+                    "fell": m.best_fell[r, ci].tolist(),
+                    **_individual(m.best_programs, r, ci),
+                }
+                fb.write(json.dumps(best) + "\n")
+        fsio.atomic_append_text(self.folder / "best.jsonl", fb.getvalue())
+        fsio.atomic_append_text(self.folder / "metrics.jsonl", fm.getvalue())
+        for w in self.writers.values():  # on disk before the checkpoint of this generation
             w.flush()
+        fsio.fault(f"log:{g}")  # logs ahead of the checkpoints, as a kill here leaves them
 
     def close(self) -> None:
         for w in self.writers.values():
@@ -375,9 +416,7 @@ def write_summary(cfg: TrainConfig, folder: Path, state: Any, extra: dict[str, A
                 }
             )
     doc = {"exp": cfg.exp, "generations": int(state.generation), "best": best, **extra}
-    tmp = folder / "summary.json.tmp"
-    tmp.write_text(json.dumps(doc, indent=1))
-    tmp.replace(folder / "summary.json")
+    fsio.atomic_write_text(folder / "summary.json", json.dumps(doc, indent=1))
 
 
 # --------------------------------------------------------------------------------------------
@@ -385,14 +424,92 @@ def write_summary(cfg: TrainConfig, folder: Path, state: Any, extra: dict[str, A
 # --------------------------------------------------------------------------------------------
 
 
+def is_run_folder(folder: Path) -> bool:
+    """Whether ``folder`` is a run folder this project made (it holds :data:`RUN_MARKER`)."""
+    return (folder / RUN_MARKER).is_file()
+
+
 def prepare_folder(cfg: TrainConfig) -> TrainConfig:
-    """Decide the output folder (nothing is written yet). Raises ConfigError if it is taken."""
+    """Decide the output folder (nothing is written yet). Raises ConfigError, naming ``out``
+    (or ``resume``), if it is a file, cannot be written, or is taken: a new run goes only into
+    a missing or empty folder, or with ``overwrite=true`` replaces a run folder (never any
+    other folder)."""
     if cfg.resume is not None:
+        key, folder = ("resume", Path(cfg.resume)) if cfg.out == cfg.resume else ("out", cfg.out)
+        why = fsio.unwritable(folder)
+        if why:
+            raise ConfigError(f"{key}: cannot write into {folder}: {why}")
         return cfg
     out = Path(cfg.out) if cfg.out else default_out(cfg)
-    if out.exists() and any(out.iterdir()) and not cfg.overwrite:
-        raise ConfigError(f"out: {out} exists; choose another out=, resume={out} or overwrite=true")
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"out: {out} is a file, not a folder")
+    why = fsio.unwritable(out)
+    if why:
+        raise ConfigError(f"out: cannot create or write {out}: {why}")
+    if out.exists() and any(out.iterdir()):
+        if not cfg.overwrite:
+            raise ConfigError(
+                f"out: {out} exists; choose another out=, resume={out} or overwrite=true"
+            )
+        if not is_run_folder(out):
+            raise ConfigError(
+                f"out: {out} is not a run folder of this project (no {RUN_MARKER}); "
+                "overwrite=true replaces only run folders: choose another out="
+            )
+        here = Path.cwd().resolve()
+        if out.resolve() == here or out.resolve() in here.parents:
+            raise ConfigError(f"out: {out} holds the current folder; not replaced")
     return dataclasses.replace(cfg, out=str(out))
+
+
+def checkpointed_generations(source: Path) -> int:
+    """The newest committed checkpoint step of a run folder or run archive (0: none).
+
+    By folder name only (nothing restored): what a resume may at most start from."""
+    from mjxgp import archive
+
+    if archive.is_archive(source) or source.is_file():
+        _, members = archive.inspect(source)
+        parts = [PurePosixPath(m.name).parts for m in members if m.isdir()]
+        names = [p[2] for p in parts if len(p) == 3 and p[1] == CHECKPOINT_DIR]
+    else:
+        d = source / CHECKPOINT_DIR
+        names = [p.name for p in d.iterdir() if p.is_dir()] if d.is_dir() else []
+    return max((int(n) for n in names if n.isdigit()), default=0)
+
+
+def check_resume(cfg: TrainConfig) -> None:
+    """Refuse a resume whose settings contradict its checkpoints (ConfigError naming the key).
+
+    Call before :func:`unpack_resume`, so a refused archive is not unpacked."""
+    if cfg.resume is None:
+        return
+    from mjxgp import archive
+
+    try:
+        done = checkpointed_generations(Path(cfg.resume))
+    except archive.ArchiveError as e:
+        raise ConfigError(f"resume: {e}") from None
+    if cfg.generations < done:
+        raise ConfigError(
+            f"generations: {cfg.generations} is fewer than the {done} already done "
+            f"(checkpoint {done} of {cfg.resume}); give generations >= {done}"
+        )
+
+
+def claim_folder(cfg: TrainConfig) -> None:
+    """Make ``cfg.out`` this run's folder: create it (or, with ``overwrite=true``, replace the
+    run folder there) and mark it; a resumed folder loses the litter of killed writes.
+    Raises ConfigError if it is another non-empty folder (see :func:`prepare_folder`)."""
+    folder = Path(cfg.out)
+    if cfg.resume is None and folder.is_dir() and any(folder.iterdir()):
+        if not (cfg.overwrite and is_run_folder(folder)):  # checked again: it may have changed
+            raise ConfigError(f"out: {folder} is not empty and not a run folder to replace")
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fsio.remove_temporaries(folder)
+    if not is_run_folder(folder):  # new, or made before the marker existed (it has config.json)
+        fsio.atomic_write_text(folder / RUN_MARKER, "mjxgp run folder (see mjxgp/train.py)\n")
 
 
 def process_share(cfg: TrainConfig, index: int, count: int) -> TrainConfig:
@@ -452,12 +569,13 @@ def run(
     from mjxgp import evolve
 
     folder = Path(cfg.out)
-    if cfg.resume is None and folder.exists() and cfg.overwrite:
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    # on resume generations / checkpoint_every may have changed: keep the file current
-    stored = C.run_settings(cfg)
-    (folder / "config.json").write_text(json.dumps(C.to_dict(stored), indent=1) + "\n")
+    claim_folder(cfg)
+    # on resume generations / checkpoint_every may have changed: keep the file current (and
+    # leave it alone when unchanged: no write, no window for a kill)
+    text = json.dumps(C.to_dict(C.run_settings(cfg)), indent=1) + "\n"
+    path = folder / "config.json"
+    if not path.is_file() or path.read_text() != text:
+        fsio.atomic_write_text(path, text)
 
     evaluate_fn = make_evaluate(cfg)
     t0 = time.perf_counter()
@@ -511,6 +629,7 @@ def run(
                 state=ocp.args.StandardSave(tree), meta=ocp.args.JsonSave(meta)
             ),
         )
+        fsio.fault(f"save:{done}")  # a kill while orbax writes checkpoint `done` in the background
         saved = done
 
     try:
@@ -617,6 +736,7 @@ def main(argv: Sequence[str] | None = None, *, make_evaluate: MakeEvaluate | Non
         if cfg.distributed.enabled:
             cfg = start_distributed(cfg)
         cfg = prepare_folder(cfg)
+        check_resume(cfg)
         cfg = unpack_resume(cfg)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -189,8 +190,36 @@ def test_existing_folder_is_not_overwritten(full_run: Path, tmp_path: Path, caps
     assert train.main([*SMOKE, f"out={out}"], make_evaluate=_no_work) == 2
     assert "overwrite=true" in capsys.readouterr().err
     assert (out / "keep.txt").read_text() == "mine"
+    # overwrite=true replaces only a run folder of this project (it holds the marker)
+    assert train.main([*SMOKE, f"out={out}", "overwrite=true"], make_evaluate=_no_work) == 2
+    err = capsys.readouterr().err
+    assert "not a run folder" in err and str(out) in err
+    assert (out / "keep.txt").read_text() == "mine"
+    shutil.copytree(full_run, out, dirs_exist_ok=True)  # now a run folder (with its marker)
+    assert (out / train.RUN_MARKER).is_file()
     assert _main(f"out={out}", "generations=1", "overwrite=true") == 0
     assert not (out / "keep.txt").exists() and (out / "summary.json").exists()
+
+
+def test_out_must_be_a_writable_folder(tmp_path: Path, capsys) -> None:
+    file = tmp_path / "file"
+    file.write_text("x")
+    for out in (file, file / "sub"):
+        assert train.main([*SMOKE, f"out={out}"], make_evaluate=_no_work) == 2
+        assert "out:" in capsys.readouterr().err
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    if not os.access(locked, os.W_OK):  # root writes anywhere: nothing to test then
+        assert train.main([*SMOKE, f"out={locked / 'run'}"], make_evaluate=_no_work) == 2
+        assert "not writable" in capsys.readouterr().err
+
+
+def test_resume_with_fewer_generations_is_refused(full_run: Path, capsys) -> None:
+    before = (full_run / "config.json").read_text()
+    assert train.main([f"resume={full_run}", "generations=2"], make_evaluate=_no_work) == 2
+    err = capsys.readouterr().err
+    assert "generations" in err and "3" in err
+    assert (full_run / "config.json").read_text() == before
 
 
 def _no_work(cfg):
