@@ -34,6 +34,9 @@ from mjxgp.sim import Scenario, SimConfig
 EXPERIMENTS_DIR = Path(__file__).resolve().parent.parent / "experiments"
 CONTROLLERS = (1, 2)  # 1: open loop, 2: with the sensor terminals (paper, section 3.1)
 
+# Tokens of the longest hand-tuned seed program (mjxgp.sim.gait.seed_texts); a test pins it.
+SEED_TOKENS = 48
+
 # Settings that may change when a run folder is resumed: they alter neither the populations nor
 # the key streams, so the resumed run still equals an uninterrupted one.
 RESUMABLE_OVERRIDES = ("generations", "checkpoint_every")
@@ -362,6 +365,22 @@ def from_dict(tree: Mapping[str, Any]) -> TrainConfig:
     return validate(apply(TrainConfig(), flatten(tree)))
 
 
+def parse_stored(text: str, where: str) -> TrainConfig:
+    """The TrainConfig of a stored ``config.json`` text; ConfigError naming ``where`` (the
+    file) if it is empty, not JSON, not a table or holds a bad setting."""
+    try:
+        tree = json.loads(text)
+    except json.JSONDecodeError as e:
+        why = "empty (cut by a kill?)" if not text.strip() else f"not JSON ({e})"
+        raise ConfigError(f"{where}: {why}") from None
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{where}: not a table of settings (got {type(tree).__name__})")
+    try:
+        return from_dict(tree)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
 def run_settings(cfg: TrainConfig) -> TrainConfig:
     """``cfg`` without what belongs to one command (``resume`` and :data:`COMMAND_SETTINGS`):
     the run's own config, as ``config.json`` stores it."""
@@ -447,6 +466,18 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     )
     need(cfg.init_redraws >= 0, "init_redraws", f"must be >= 0, got {cfg.init_redraws}")
     need(cfg.init_pool >= 1, "init_pool", f"must be >= 1, got {cfg.init_pool}")
+    need(
+        gp.elitism <= cfg.population,
+        "gp.elitism",
+        f"must be in [0, population={cfg.population}], got {gp.elitism}",
+    )
+    if cfg.n_seeds:  # the seeds are parsed into programs of gp.length tokens
+        need(
+            gp.length >= SEED_TOKENS,
+            "gp.length",
+            f"{gp.length} tokens cannot hold the seed gaits (they need {SEED_TOKENS}); "
+            "raise gp.length or set n_seeds=0",
+        )
     dist = cfg.distributed
     if dist.enabled:
         need(cfg.resume is None, "distributed.enabled", "resume each process folder on its own")
@@ -511,11 +542,11 @@ def load_config(argv: Sequence[str]) -> TrainConfig:
             if not path.is_file():
                 raise ConfigError(f"resume: {path} not found (is {folder} a run folder?)")
             text = path.read_text()
+        where = f"{source}: config.json" if folder != source else str(folder / "config.json")
         try:
-            stored = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise ConfigError(f"resume: {source}: config.json is not JSON ({e})") from None
-        cfg = run_settings(from_dict(stored))
+            cfg = run_settings(parse_stored(text, where))
+        except ConfigError as e:
+            raise ConfigError(f"resume: {e}") from None
         allowed = RESUMABLE_OVERRIDES + COMMAND_SETTINGS
         extra = {k: v for k, v in overrides.items() if k not in allowed}
         if extra:

@@ -139,21 +139,31 @@ class GPConfig:
     dispatch: str = "select"  # "select" (jnp.select) or "switch" (lax.switch) in the interpreter
 
     def __post_init__(self) -> None:
-        if self.length < 1 or self.max_depth < 1:
-            raise ValueError("length and max_depth must be >= 1")
-        if not 1 <= self.init_depth_min <= self.init_depth_max <= self.max_depth:
-            raise ValueError("need 1 <= init_depth_min <= init_depth_max <= max_depth")
-        if self.mutation_max_depth < 1:
-            raise ValueError("mutation_max_depth must be >= 1")
-        if self.dispatch not in ("select", "switch"):
-            raise ValueError("dispatch must be 'select' or 'switch'")
-        if not self.erc_min < self.erc_max:
-            raise ValueError("erc_min must be < erc_max")
-        if self.tournament_size < 1 or self.elitism < 0:
-            raise ValueError("tournament_size must be >= 1 and elitism >= 0")
+        # each message starts with the field's name: mjxgp.config prefixes it with "gp."
+        def need(ok: bool, name: str, rule: str) -> None:
+            if not ok:
+                raise ValueError(f"{name} must be {rule}, got {getattr(self, name)!r}")
+
+        for name in ("length", "max_depth", "tournament_size", "mutation_max_depth"):
+            need(getattr(self, name) >= 1, name, ">= 1")
+        need(self.operator_attempts >= 1, "operator_attempts", ">= 1 (point pairs to try)")
+        need(self.unroll >= 1, "unroll", ">= 1 (a lax.scan unroll factor)")
+        need(self.elitism >= 0, "elitism", ">= 0")
+        need(self.stack_size is None or self.stack_size >= 1, "stack_size", ">= 1 (or none)")
+        need(self.init_depth_min >= 1, "init_depth_min", ">= 1")
+        need(
+            self.init_depth_min <= self.init_depth_max <= self.max_depth,
+            "init_depth_max",
+            f"in [init_depth_min={self.init_depth_min}, max_depth={self.max_depth}]",
+        )
+        need(self.dispatch in ("select", "switch"), "dispatch", "'select' or 'switch'")
+        for name in ("erc_min", "erc_max"):
+            need(math.isfinite(getattr(self, name)), name, "a finite number")
+        need(self.erc_min < self.erc_max, "erc_min", f"< erc_max={self.erc_max}")
         for name in ("p_crossover", "p_mutation", "p_internal", "p_point_mutation"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+            need(0.0 <= getattr(self, name) <= 1.0, name, "in [0, 1]")
+        w = self.point_mutation_width
+        need(math.isfinite(w) and w >= 0, "point_mutation_width", "a finite number >= 0")
 
     @property
     def stack(self) -> int:

@@ -44,8 +44,16 @@ class SimConfig:
         dt = self.timestep
         if self.substep_unroll < 1:
             raise ValueError(f"sim.substep_unroll must be >= 1, got {self.substep_unroll}")
-        if dt is not None and not dt > 0:
-            raise ValueError(f"sim.timestep must be positive, got {dt}")
+        if dt is not None and not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"sim.timestep must be a positive number of seconds, got {dt}")
+        for name in ("iterations", "ls_iterations"):  # MuJoCo's solver needs one at least
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise ValueError(f"sim.{name} must be >= 1 (or none: the model's), got {v}")
+        if not math.isfinite(self.fall_height):
+            raise ValueError(f"sim.fall_height must be a finite height (m), got {self.fall_height}")
+        if not 0 < self.fall_tilt_deg <= 180:
+            raise ValueError(f"sim.fall_tilt_deg must be in (0, 180], got {self.fall_tilt_deg}")
         ratio = self.cpg.control_dt / (dt if dt is not None else default_model().opt.timestep)
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(

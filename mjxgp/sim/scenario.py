@@ -38,10 +38,12 @@ class Scenario:
                 )
         if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
             raise ValueError(f"scenario.duration_s must be > 0 s, got {self.duration_s}")
-        if self.max_forward_m is not None and not self.max_forward_m > 0:
+        if self.max_forward_m is not None and not (
+            self.max_forward_m > 0 and math.isfinite(self.max_forward_m)
+        ):
             raise ValueError(f"scenario.max_forward_m must be positive, got {self.max_forward_m}")
         for name in ("c_fall", "c_nan"):
-            if not getattr(self, name) >= 0:
+            if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
                 raise ValueError(f"scenario.{name} must be >= 0, got {getattr(self, name)}")
 
     @property
