@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import platform
 import statistics
@@ -30,6 +31,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
+from mjxgp import fsio
 from mjxgp.config import ConfigError, apply, parse_overrides, settings, type_name
 from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation, parse_population
 from mjxgp.gp.bench import interpreter_throughput
@@ -67,8 +69,19 @@ class BenchConfig:
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
             raise ValueError(f"scenario: unknown {self.scenario!r}; choices: {list(SCENARIOS)}")
-        if self.population < 1 or self.repeats < 1 or self.horizon_s < 0:
-            raise ValueError("population and repeats must be >= 1 and horizon_s >= 0")
+        for name in ("population", "repeats"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not (self.horizon_s >= 0 and math.isfinite(self.horizon_s)):
+            raise ValueError(f"horizon_s must be >= 0 s (0: the scenario's), got {self.horizon_s}")
+        if self.c_threads < 0:
+            raise ValueError(f"c_threads must be >= 0 (0: every core), got {self.c_threads}")
+        if not self.scaling_populations or min(self.scaling_populations) < 1:
+            raise ValueError(
+                f"scaling_populations must be >= 1 each, got {self.scaling_populations}"
+            )
+        if not 0 <= self.seed < 2**32:
+            raise ValueError(f"seed must be in [0, 2**32), got {self.seed}")
         bad = set(self.parts) - set(PARTS)
         if bad:
             raise ValueError(f"parts: unknown {sorted(bad)}; choices: {list(PARTS)}")
@@ -501,11 +514,18 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         cfg = apply(BenchConfig(), parse_overrides(argv))
+        out = Path(cfg.out)
+        if out.is_dir():  # found now, not after minutes of benchmarks
+            raise ConfigError(f"out: {out} is a folder; name a file")
+        why = fsio.unwritable(out.parent)
+        if why:
+            raise ConfigError(f"out: cannot write {out}: {why}")
     except (ConfigError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     res = run(cfg)
-    Path(cfg.out).write_text(json.dumps(res, indent=2, default=str))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fsio.atomic_write_text(out, json.dumps(res, indent=2, default=str))
     print(table(res))
     print(f"written: {cfg.out}")
     return 0

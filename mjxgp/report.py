@@ -8,18 +8,22 @@ stored fitnesses are only comparable with replays of the run's own duration.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
 
+from mjxgp import fsio
 from mjxgp.analysis import checks, figures, plausibility, replay
 from mjxgp.analysis.replay import Replay
-from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
+from mjxgp.analysis.runs import Run, Solution, best_table, load_config, load_run, seed_solutions
+from mjxgp.config import ConfigError, coerce
 from mjxgp.sim import SCENARIOS
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT
 
@@ -311,32 +315,62 @@ def build_report(
         f"Report built in {time.perf_counter() - t0:.0f} s.",
     ]
     path = out / "report.md"
-    path.write_text("\n".join(md) + "\n")
+    fsio.atomic_write_text(path, "\n".join(md) + "\n")
     return path
 
 
+def parse_args(argv: Sequence[str]) -> tuple[str, dict[str, Any]]:
+    """``<run folder> [key=value ...]`` -> (folder, build_report keyword arguments).
+
+    Pure; raises ConfigError naming the key (or the argument) and what it accepts."""
+    if not argv or "=" in argv[0]:
+        raise ConfigError("expected the run folder first: python -m mjxgp.report <run folder> ...")
+    raw: dict[str, str] = {}
+    for a in argv[1:]:
+        k, sep, v = a.partition("=")
+        if not sep or k not in _OPTIONS:
+            raise ConfigError(f"expected {', '.join(k + '=' for k in _OPTIONS)} got {a!r}")
+        raw[k] = v
+    opts: dict[str, Any] = {}
+    for k, v in raw.items():
+        tp = _OPTIONS[k]
+        opts[k] = coerce(v, tp, k)
+    if opts.get("checkpoint") is not None and opts["checkpoint"] < 0:
+        raise ConfigError(f"checkpoint: must be a generation >= 0, got {opts['checkpoint']}")
+    r = opts.get("replay_s")
+    if r is not None and not (r > 0 and math.isfinite(r)):
+        raise ConfigError(f"replay_s: must be a positive number of seconds, got {r}")
+    out = opts.get("out")
+    if out is not None:
+        if Path(out).exists() and not Path(out).is_dir():
+            raise ConfigError(f"out: {out} is a file, not a folder")
+        why = fsio.unwritable(out)
+        if why:
+            raise ConfigError(f"out: cannot write {out}: {why}")
+    return argv[0], opts
+
+
+# build_report's options and their types (converted and checked like mjxgp.train's settings)
+_OPTIONS: dict[str, Any] = {
+    "checkpoint": int | None,
+    "replay_s": float | None,
+    "out": str | None,
+    "reference": bool,
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point; returns the exit status (2: bad arguments)."""
+    """Command-line entry point; returns the exit status (2: bad arguments or run folder, with
+    a one-line message on stderr naming the key or the file)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(__doc__)
         return 0 if argv else 2
-    folder, opts = argv[0], {}
-    for a in argv[1:]:
-        k, sep, v = a.partition("=")
-        if not sep or k not in ("checkpoint", "replay_s", "out", "reference"):
-            print(f"error: expected checkpoint=, replay_s=, out= or reference=, got {a!r}")
-            return 2
-        opts[k] = v
     try:
-        path = build_report(
-            folder,
-            checkpoint=int(opts["checkpoint"]) if "checkpoint" in opts else None,
-            replay_s=float(opts["replay_s"]) if "replay_s" in opts else None,
-            out=opts.get("out"),
-            reference=opts.get("reference", "true").lower() in ("1", "true", "yes", "on"),
-        )
-    except (FileNotFoundError, ValueError) as e:
+        folder, opts = parse_args(argv)
+        load_config(folder)  # a missing, foreign or damaged folder fails here, in one line
+        path = build_report(folder, **opts)
+    except (FileNotFoundError, ValueError) as e:  # ConfigError is a ValueError
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"wrote {path}")

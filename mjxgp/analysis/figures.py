@@ -6,6 +6,7 @@ Delta_z is our forward and its Delta_x our lateral.
 from __future__ import annotations
 
 import functools
+import io
 from collections.abc import Sequence
 from typing import Any
 
@@ -18,6 +19,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from mjxgp import fsio  # noqa: E402
 from mjxgp.analysis.runs import Solution  # noqa: E402
 
 # paper's markers: seeds magenta stars, controller 1 blue squares, controller 2 red triangles
@@ -192,6 +194,8 @@ def fitness_figure(metrics: Sequence[dict[str, Any]], title: str) -> Figure:
 
 
 def save(fig: Figure, path: Any) -> None:
-    """Write ``fig`` as PNG and free it."""
-    fig.savefig(path, dpi=110)
+    """Write ``fig`` as PNG (atomically, see :mod:`mjxgp.fsio`) and free it."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
+    fsio.atomic_write_bytes(path, buf.getvalue())

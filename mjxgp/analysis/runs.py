@@ -85,8 +85,23 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
 
 
 def load_config(folder: str | Path) -> TrainConfig:
-    """The TrainConfig stored in ``folder/config.json``."""
-    return C.from_dict(json.loads((Path(folder) / "config.json").read_text()))
+    """The TrainConfig stored in ``folder/config.json``.
+
+    Raises ConfigError (a ValueError) naming the folder or file: missing, not a folder, no
+    config.json, or one that is empty, not JSON or holds a bad setting."""
+    folder = Path(folder)
+    if not folder.exists():
+        raise C.ConfigError(f"{folder}: no such run folder")
+    if not folder.is_dir():
+        raise C.ConfigError(f"{folder}: a file, not a run folder")
+    path = folder / "config.json"
+    if not path.is_file():
+        raise C.ConfigError(f"{path}: not found (is {folder} a run folder?)")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise C.ConfigError(f"{path}: unreadable ({e})") from None
+    return C.parse_stored(text, str(path))
 
 
 def checkpoint_steps(folder: str | Path) -> list[int]:
