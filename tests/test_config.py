@@ -146,3 +146,73 @@ def test_help_lists_every_setting() -> None:
     assert out.returncode == 0
     assert "population" in out.stdout and "scenario.duration_s" in out.stdout
     assert "500" in out.stdout
+
+
+# --------------------------------------------------------------------------------------------
+# Every numeric setting at its extremes: accepted, or refused naming the key (validation only:
+# nothing here builds a folder or compiles)
+# --------------------------------------------------------------------------------------------
+
+EXTREMES = ("0", "-3", "nan", "inf", "-inf", "1e30", "99999999999")
+
+
+def _numeric(tp) -> bool:
+    import types
+    import typing
+
+    args = typing.get_args(tp) if isinstance(tp, types.UnionType) else (tp,)
+    return any(a in (int, float) for a in args)
+
+
+NUMERIC = [k for k, (tp, _, _) in C.settings().items() if _numeric(tp)]
+
+
+def test_numeric_settings_are_listed() -> None:
+    assert {"gp.operator_attempts", "sim.iterations", "budget_s", "generations"} <= set(NUMERIC)
+
+
+@pytest.mark.parametrize("key", NUMERIC)
+def test_extreme_values_are_accepted_or_name_the_key(key: str) -> None:
+    for value in EXTREMES:
+        try:
+            C.load_config(["exp=smoke", f"{key}={value}"])
+        except C.ConfigError as e:
+            assert key in str(e), f"{key}={value}: {e}"
+
+
+@pytest.mark.parametrize(
+    "setting",
+    [
+        "gp.operator_attempts=0",
+        "gp.length=3",  # the seed gaits do not fit
+        "gp.erc_max=inf",
+        "gp.erc_min=nan",
+        "gp.unroll=0",
+        "gp.stack_size=0",
+        "gp.stack_size=-3",
+        "gp.point_mutation_width=inf",
+        "gp.elitism=9",  # above population=8
+        "sim.iterations=-1",
+        "sim.ls_iterations=0",
+        "sim.timestep=inf",
+        "sim.fall_tilt_deg=nan",
+        "scenario.c_fall=inf",
+    ],
+)
+def test_issue15_values_are_refused(setting: str) -> None:
+    key = setting.split("=")[0]
+    with pytest.raises(C.ConfigError, match=key.replace(".", r"\.")):
+        C.load_config(["exp=smoke", setting])
+
+
+def test_seed_tokens_pin() -> None:
+    """config.SEED_TOKENS is the longest seed program (so gp.length is checked without them)."""
+    import numpy as np
+
+    from mjxgp import gp
+    from mjxgp.sim.gait import seed_texts
+
+    cfg = gp.GPConfig()
+    progs = [gp.parse_individual(list(t), cfg) for t in seed_texts(10)]
+    assert max(int((np.asarray(p.ops) != gp.PAD).sum(-1).max()) for p in progs) == C.SEED_TOKENS
+    C.load_config(["exp=smoke", f"gp.length={C.SEED_TOKENS}"])  # exactly enough is accepted

@@ -152,9 +152,14 @@ class GPConfig:
         need(self.stack_size is None or self.stack_size >= 1, "stack_size", ">= 1 (or none)")
         need(self.init_depth_min >= 1, "init_depth_min", ">= 1")
         need(
-            self.init_depth_min <= self.init_depth_max <= self.max_depth,
+            self.init_depth_min <= self.init_depth_max,
+            "init_depth_min",
+            f"<= gp.init_depth_max={self.init_depth_max}",
+        )
+        need(
+            self.init_depth_max <= self.max_depth,
             "init_depth_max",
-            f"in [init_depth_min={self.init_depth_min}, max_depth={self.max_depth}]",
+            f"<= gp.max_depth={self.max_depth}",
         )
         need(self.dispatch in ("select", "switch"), "dispatch", "'select' or 'switch'")
         for name in ("erc_min", "erc_max"):

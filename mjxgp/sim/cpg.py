@@ -73,8 +73,9 @@ class CPGConfig:
         period = _whole(1.0 / (self.frequency_hz * self.control_dt))
         if period is None or period < 2 or period % 2:
             raise ValueError(
-                "sim.cpg.frequency_hz: the oscillator period (1 / frequency_hz) must be a whole, "
-                f"even number of control periods of {self.control_dt} s (the legs are half a "
+                "sim.cpg.frequency_hz, sim.cpg.control_dt: the oscillator period "
+                "(1 / frequency_hz) must be a whole, even number of control periods of "
+                f"{self.control_dt} s (the legs are half a "
                 f"period apart), got {1.0 / self.frequency_hz} s"
             )
         if _whole(self.ramp_s / self.control_dt) is None:

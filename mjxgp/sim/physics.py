@@ -56,8 +56,9 @@ class SimConfig:
             raise ValueError(f"sim.fall_tilt_deg must be in (0, 180], got {self.fall_tilt_deg}")
         ratio = self.cpg.control_dt / (dt if dt is not None else default_model().opt.timestep)
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            keys = "sim.timestep, sim.cpg.control_dt" if dt is not None else "sim.cpg.control_dt"
             raise ValueError(
-                f"sim.cpg.control_dt ({self.cpg.control_dt}) must be a whole number of "
+                f"{keys}: sim.cpg.control_dt ({self.cpg.control_dt}) must be a whole number of "
                 f"physics timesteps ({dt})"
             )
 
