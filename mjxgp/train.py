@@ -199,7 +199,14 @@ def restore_latest(
             found = (tree, meta)
             break
         except Exception as e:  # any failure means this step is unusable
-            print(f"checkpoint {s}: unusable ({type(e).__name__}: {e}); trying the previous one")
+            # one line: tensorstore's errors run to several hundred characters over many lines
+            why = " ".join(str(e).split())
+            why = why if len(why) <= 160 else why[:157] + "..."
+            then = "set aside in corrupt/" if quarantine else "skipped"
+            print(
+                f"checkpoint {s}: unusable ({type(e).__name__}: {why}); {then}, "
+                "trying the previous one"
+            )
             bad.append(s)
     mngr.close()
     for s in bad if quarantine else ():
