@@ -520,6 +520,9 @@ def main(argv: list[str] | None = None) -> int:
         why = fsio.unwritable(out.parent)
         if why:
             raise ConfigError(f"out: cannot write {out}: {why}")
+        src = cfg.population_from
+        if src and not Path(src).exists():
+            raise ConfigError(f"population_from: {src} not found (a run folder or best.jsonl)")
     except (ConfigError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -14,8 +14,10 @@ def test_bad_settings_are_named(capsys) -> None:
     assert "parts: unknown ['nope']" in capsys.readouterr().err
     assert bench.main(["population=0"]) == 2
     cfg = bench.BenchConfig(population_from="/nonexistent/run")
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(ValueError, match="/nonexistent/run"):  # a one-line error naming it
         bench.population(cfg)
+    assert bench.main(["population_from=/nonexistent/run"]) == 2  # before any benchmark
+    assert "population_from" in capsys.readouterr().err
 
 
 def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
