@@ -1,0 +1,226 @@
+"""Champion files: one evolved individual in a small JSON file, read by ``mjxgp.view``,
+``mjxgp.export`` and ``mjxgp.report``.
+
+A champion file holds what is needed to run the individual without its run folder: the four
+motor programs (infix text and postfix tokens, PROGRAM_NAMES order), the controller number, the
+settings the controller and the simulation depend on (``sim`` with its ``cpg``, ``gp``, the
+run's ``scenario``) and where it came from (``provenance``). Layout (``version`` 1)::
+
+    {"format": "mjxgp-champion", "version": 1, "controller": 2,
+     "programs": {"names": [...4], "infix": [...4], "ops": [[int, ...] x4], "consts": [[...] x4]},
+     "settings": {"sim": {...}, "gp": {...}, "scenario": {...}},
+     "provenance": {"run_folder": ..., "exp": ..., "run": 0, "generation": 3, "fitness": ...,
+                    "forward_m": [...], "lateral_m": [...], "fell": [...], "created": ...,
+                    "model_sha256": ...}}
+
+``ops``/``consts`` hold the program's tokens without the PAD tail; the infix text is checked
+against them on load, so a hand-edited file cannot say one thing and run another.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjxgp import config as C
+from mjxgp import gp
+from mjxgp.gp import GPConfig
+from mjxgp.gp.tokens import N_PROGRAMS
+from mjxgp.sim import Scenario, SimConfig
+from mjxgp.sim.model import MODEL_PATH
+
+FORMAT = "mjxgp-champion"
+VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Champion:
+    """One individual with its settings. programs: Programs[4, L] numpy (L = gp.length)."""
+
+    controller: int
+    programs: gp.Programs
+    infix: tuple[str, ...]
+    sim: SimConfig
+    gp: GPConfig
+    scenario: Scenario
+    provenance: dict[str, Any]
+
+    @property
+    def label(self) -> str:
+        p = self.provenance
+        return str(p.get("label") or f"run{p.get('run', '?')} c{self.controller}")
+
+
+def model_digest(path: Path = MODEL_PATH) -> str:
+    """sha256 of the robot model file, so a champion says which robot it was evolved on."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def from_solution(sol: Any, cfg: C.TrainConfig, folder: str | Path) -> Champion:
+    """A champion from an :class:`mjxgp.analysis.runs.Solution` of a run with config ``cfg``."""
+    if sol.controller not in (1, 2):
+        raise ValueError(f"{sol.label}: only evolved individuals (controller 1 or 2) are champions")
+    nums = lambda a: [None if not math.isfinite(v) else float(v) for v in np.asarray(a).tolist()]  # noqa: E731
+    prov = {
+        "label": sol.label,
+        "run_folder": str(Path(folder).resolve()),
+        "exp": cfg.exp,
+        "run": int(sol.run),
+        "generation": int(sol.generation),
+        "fitness": float(sol.fitness) if math.isfinite(sol.fitness) else None,
+        "forward_m": nums(sol.forward),
+        "lateral_m": nums(sol.lateral),
+        "fell": [bool(v) for v in np.asarray(sol.fell).tolist()],
+        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "model_sha256": model_digest(),
+    }
+    programs = gp.Programs(np.asarray(sol.programs.ops), np.asarray(sol.programs.consts))
+    return Champion(sol.controller, programs, tuple(sol.infix), cfg.sim, cfg.gp, cfg.scenario, prov)
+
+
+def pick(solutions: Any, run: int | None, controller: int | None) -> Any:
+    """The solution of (run, controller) among a run's best, the fittest (stored fitness) where
+    one is left open; errors name the bad value and the valid ones."""
+    runs = sorted({s.run for s in solutions})
+    ctrls = sorted({s.controller for s in solutions})
+    if run is not None and run not in runs:
+        raise ValueError(f"run={run}: this run folder has runs {runs}")
+    if controller is not None and controller not in ctrls:
+        raise ValueError(f"controller={controller}: this run folder has controllers {ctrls}")
+    cand = [
+        s
+        for s in solutions
+        if (run is None or s.run == run) and (controller is None or s.controller == controller)
+    ]
+    fit = lambda s: s.fitness if math.isfinite(s.fitness) else -math.inf  # noqa: E731
+    return max(cand, key=fit)
+
+
+def from_run(
+    folder: str | Path,
+    run: int | None = None,
+    controller: int | None = None,
+    checkpoint: int | None = None,
+) -> Champion:
+    """The best individual (stored fitness) of ``run`` and ``controller`` of a run folder;
+    None leaves that choice to the fitness. Raises FileNotFoundError for a missing folder."""
+    from mjxgp.analysis.runs import load_run
+
+    folder = Path(folder)
+    if not (folder / "config.json").is_file():
+        raise FileNotFoundError(f"{folder}: not a run folder (no config.json)")
+    r = load_run(folder, checkpoint)
+    return from_solution(pick(r.solutions, run, controller), r.cfg, folder)
+
+
+def _trimmed(p: gp.Programs) -> tuple[list[list[int]], list[list[float]]]:
+    ops, consts = [], []
+    for o, c in zip(np.asarray(p.ops), np.asarray(p.consts), strict=True):
+        n = int(np.cumprod(o != gp.PAD).sum())
+        ops.append([int(v) for v in o[:n]])
+        consts.append([float(v) for v in c[:n]])
+    return ops, consts
+
+
+def to_json(ch: Champion) -> dict[str, Any]:
+    """The champion as the JSON tree of the module docstring."""
+    ops, consts = _trimmed(ch.programs)
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "controller": ch.controller,
+        "programs": {
+            "names": list(gp.PROGRAM_NAMES),
+            "infix": list(ch.infix),
+            "ops": ops,
+            "consts": consts,
+        },
+        "settings": {
+            "sim": C.to_dict(ch.sim),
+            "gp": C.to_dict(ch.gp),
+            "scenario": C.to_dict(ch.scenario),
+        },
+        "provenance": ch.provenance,
+    }
+
+
+def from_json(tree: dict[str, Any], where: str = "champion") -> Champion:
+    """Inverse of :func:`to_json`; ValueError naming ``where`` and the fault."""
+    if tree.get("format") != FORMAT or tree.get("version") != VERSION:
+        raise ValueError(
+            f"{where}: not a {FORMAT} file of version {VERSION} "
+            f"(format={tree.get('format')!r}, version={tree.get('version')!r})"
+        )
+    try:
+        s = tree["settings"]
+        cfg = C.from_dict({"sim": s["sim"], "gp": s["gp"], "scenario": s["scenario"]})
+        controller = int(tree["controller"])
+        progs = tree["programs"]
+        infix = tuple(progs["infix"])
+        ops, consts = progs["ops"], progs["consts"]
+    except (KeyError, TypeError, C.ConfigError) as e:
+        raise ValueError(f"{where}: bad champion file ({type(e).__name__}: {e})") from None
+    if controller not in (1, 2):
+        raise ValueError(f"{where}: controller must be 1 or 2, got {controller}")
+    if len(ops) != N_PROGRAMS or len(consts) != N_PROGRAMS:
+        raise ValueError(f"{where}: needs {N_PROGRAMS} programs, got {len(ops)}")
+    L = cfg.gp.length
+    o = np.zeros((N_PROGRAMS, L), np.int32)
+    c = np.zeros((N_PROGRAMS, L), np.float32)
+    for j in range(N_PROGRAMS):
+        if len(ops[j]) > L or len(ops[j]) != len(consts[j]):
+            raise ValueError(f"{where}: program {j} has {len(ops[j])} tokens (L = {L})")
+        o[j, : len(ops[j])] = ops[j]
+        c[j, : len(consts[j])] = consts[j]
+    programs = gp.Programs(o, c)
+    gp.validate(programs, cfg.gp)
+    parsed = gp.parse_individual(list(infix), cfg.gp, sensors=controller == 2)
+    for j, name in enumerate(gp.PROGRAM_NAMES):
+        if not (np.array_equal(parsed.ops[j], o[j]) and np.array_equal(parsed.consts[j], c[j])):
+            raise ValueError(f"{where}: program {j} ({name}): the infix text and tokens differ")
+    prov = dict(tree.get("provenance") or {})
+    return Champion(controller, programs, infix, cfg.sim, cfg.gp, cfg.scenario, prov)
+
+
+def save(ch: Champion, path: str | Path) -> Path:
+    """Write a champion file (pretty JSON); returns its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(to_json(ch), indent=1) + "\n")
+    return path
+
+
+def load(path: str | Path) -> Champion:
+    """Read a champion file; FileNotFoundError / ValueError name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"champion file not found: {path}")
+    try:
+        tree = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not JSON ({e})") from None
+    return from_json(tree, str(path))
+
+
+def load_any(path: str | Path, run: int | None = None, controller: int | None = None) -> Champion:
+    """A champion from a champion file or a run folder (the best of ``run``/``controller``).
+
+    For a file, ``run``/``controller`` must agree with it if given."""
+    path = Path(path)
+    if path.is_dir():
+        return from_run(path, run, controller)
+    if not path.exists():
+        raise FileNotFoundError(f"no such run folder or champion file: {path}")
+    ch = load(path)
+    if controller is not None and controller != ch.controller:
+        raise ValueError(f"controller={controller}: {path} holds controller {ch.controller}")
+    if run is not None and run != ch.provenance.get("run"):
+        raise ValueError(f"run={run}: {path} holds run {ch.provenance.get('run')}")
+    return ch
