@@ -60,7 +60,12 @@ class SimConfig:
 
 def build_model(sim: SimConfig) -> mujoco.MjModel:
     """A copy of the robot model with SimConfig's overrides applied."""
-    m = copy.copy(default_model())  # MjModel's copy is a deep copy
+    return apply_overrides(copy.copy(default_model()), sim)  # MjModel's copy is a deep copy
+
+
+def apply_overrides(m: mujoco.MjModel, sim: SimConfig) -> mujoco.MjModel:
+    """``m`` (changed in place) with SimConfig's solver overrides; also for models compiled
+    from an MjSpec of the robot, such as the viewer's with its drawn terrain."""
     if sim.timestep is not None:
         m.opt.timestep = sim.timestep
     if sim.iterations is not None:
