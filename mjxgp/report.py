@@ -1,5 +1,7 @@
 """``python -m mjxgp.report <run folder> [checkpoint=<g>] [replay_s=<s>] [out=<dir>]
-[reference=true|false]``: the paper's figures and tables for one run, as report.md + PNGs.
+[reference=true|false] [video=true|false]``: the paper's figures and tables for one run, as
+report.md + PNGs, and videos (MP4 + GIF, ``video/``) of the best of each run and controller
+on each stage and on the full slope, where an OpenGL backend renders (mjxgp.analysis.video).
 
 Writes ``<run folder>/report/`` (or ``out=``). Every replay stacks all its individuals into one
 batched MJX call per scenario. ``replay_s`` shortens every replayed stage (tests, quick looks);
@@ -8,7 +10,6 @@ stored fitnesses are only comparable with replays of the run's own duration.
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -18,10 +19,11 @@ import jax
 import numpy as np
 
 from mjxgp.analysis import checks, figures, plausibility, replay
+from mjxgp.analysis import video as vid
 from mjxgp.analysis.replay import Replay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.sim import SCENARIOS
-from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT
+from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
 
 
 def best_of(solutions: Sequence[Solution], fitness: np.ndarray, controller: int) -> int | None:
@@ -43,14 +45,46 @@ def _traj(rp: Replay, i: int, title: str) -> figures.Figure:
     )
 
 
-def video_note() -> str:
-    """Why there is no video (the report works without one)."""
-    backend = os.environ.get("MUJOCO_GL", "")
-    gl = f"MUJOCO_GL={backend}" if backend else "no OpenGL backend selected (MUJOCO_GL unset)"
-    return (
-        f"Video: skipped ({gl}; also, neither mjxgp.sim Trajectory nor StageResult records "
-        "joint positions, which an offscreen render of a replay needs)."
-    )
+def video_jobs(
+    sols: Sequence[Solution], normal: Replay, full: Replay, folder: Path, fps: float
+) -> list[tuple[str, vid.VideoJob]]:
+    """(caption, job) of every video: each solution on each stage, then on the full slope.
+    Files go to ``folder`` as <run>_<controller>_<stage>.mp4 / .gif."""
+    out = []
+    for i, s in enumerate(sols):
+        stages = [(normal, k, t) for k, t in enumerate(normal.scenario.terrains)]
+        stages.append((full, 0, "full slope"))
+        for rp, k, t in stages:
+            terrain = rp.scenario.terrains[k]
+            name = f"{s.label.replace(' ', '_')}_" + (
+                "full_slope" if rp is full else f"s{k}_{terrain}"
+            )
+            q = rp.qpos[i, k]
+            x = vid.ground_grid(q)
+            job = vid.VideoJob(
+                q, x, height_np(x, terrain), fps, folder / f"{name}.mp4", folder / f"{name}.gif"
+            )
+            out.append((f"{s.label} on {t} ({terrain})", job))
+    return out
+
+
+def video_section(jobs: Sequence[tuple[str, vid.VideoJob]], out: Path) -> list[str]:
+    """Render the videos; the markdown that embeds their GIFs (or says why there are none)."""
+    if not jobs:
+        return ["No videos: nothing to replay."]
+    try:
+        backend = vid.render_videos([j for _, j in jobs])
+    except vid.NoBackend as e:
+        return [f"Video: skipped ({e})."]
+    md = [
+        f"Rendered from the MJX replays' joint positions with MUJOCO_GL={backend}; the camera "
+        "tracks the torso, the terrain is drawn as a heightfield (contact unchanged).",
+        "",
+    ]
+    for caption, j in jobs:
+        gif, mp4 = (p.relative_to(out).as_posix() for p in (j.gif, j.mp4))
+        md += [f"{caption}: [MP4]({mp4})", "", f"![{caption}]({gif})", ""]
+    return md
 
 
 def build_report(
@@ -59,6 +93,7 @@ def build_report(
     replay_s: float | None = None,
     out: str | Path | None = None,
     reference: bool = True,
+    video: bool = True,
 ) -> Path:
     """Replay the run's best individuals and write report.md and its figures; returns its path."""
     t0 = time.perf_counter()
@@ -188,6 +223,7 @@ def build_report(
         "",
     ]
 
+    clips = video_jobs(sols, normal, full, out / "video", 1.0 / cfg.sim.cpg.control_dt)
     # --- slope specialists: converse slope, lower slopes (section 4.2)
     md += ["## Converse and lower slopes", ""]
     tests = (
@@ -306,7 +342,13 @@ def build_report(
         "",
         "## Video",
         "",
-        video_note(),
+    ]
+    if video:
+        say(f"rendering {len(clips)} videos")
+        md += video_section(clips, out)
+    else:
+        md.append("Skipped (video=false).")
+    md += [
         "",
         f"Report built in {time.perf_counter() - t0:.0f} s.",
     ]
@@ -324,8 +366,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     folder, opts = argv[0], {}
     for a in argv[1:]:
         k, sep, v = a.partition("=")
-        if not sep or k not in ("checkpoint", "replay_s", "out", "reference"):
-            print(f"error: expected checkpoint=, replay_s=, out= or reference=, got {a!r}")
+        if not sep or k not in ("checkpoint", "replay_s", "out", "reference", "video"):
+            print(f"error: expected checkpoint=, replay_s=, out=, reference= or video=, got {a!r}")
             return 2
         opts[k] = v
     try:
@@ -335,6 +377,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             replay_s=float(opts["replay_s"]) if "replay_s" in opts else None,
             out=opts.get("out"),
             reference=opts.get("reference", "true").lower() in ("1", "true", "yes", "on"),
+            video=opts.get("video", "true").lower() in ("1", "true", "yes", "on"),
         )
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -22,7 +22,7 @@ FIGURES = (
 @pytest.fixture(scope="module")
 def report_dir(smoke_run, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("report")
-    assert report.main([str(smoke_run), "replay_s=1.0", f"out={out}"]) == 0
+    assert report.main([str(smoke_run), "replay_s=1.0", f"out={out}", "video=false"]) == 0
     return out
 
 
@@ -50,6 +50,8 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
     assert "| run0 c2 |" in md and "disabled feedback" in md and "full slope" in md
     assert "Largest |replayed - stored fitness|" in md
     assert "Lower slopes: not applicable" in md
+    # videos cost ~30 s of software rendering here: tests/test_video.py renders a few frames
+    assert "Skipped (video=false)." in md.split("## Video")[1]
 
 
 def test_report_rejects_bad_arguments(smoke_run) -> None:

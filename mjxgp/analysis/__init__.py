@@ -10,7 +10,12 @@ Public API:
   (Fig. 5/8/9/10), save.
 - plausibility: could a real robot walk it (foot separation, leg-leg contact, servo limits).
 - checks: table2, completed, walked_full_path, converse_scenario, improvement_over_seed.
-``python -m mjxgp.report`` puts them together into report.md.
+- champion: champion files (one individual, its settings, provenance); from_run, load_any.
+- video: frames of recorded qpos (mujoco.Renderer, terrain drawn), MP4 + GIF, GL backends.
+- live: stepping one individual in MuJoCo C per control period (the viewer, closed loops).
+- codegen: a champion as one self-contained Python or C controller (python -m mjxgp.export).
+``python -m mjxgp.report`` puts them together into report.md (imported on use, not here:
+video, live and codegen stay out of a plain ``import mjxgp.analysis``).
 """
 
 from mjxgp.analysis import checks, figures, plausibility

@@ -185,7 +185,13 @@ def write_gif(frames: np.ndarray, fps: float, path: Path) -> Path:
     stride = max(2, math.ceil(len(frames) / GIF_MAX_FRAMES))
     h, w = frames.shape[1:3]
     size = (GIF_WIDTH, round(h * GIF_WIDTH / w))
-    ims = [Image.fromarray(f).resize(size, Image.Resampling.BILINEAR) for f in frames[::stride]]
+    # 64 colours without dithering: a fraction of the size of the default palette and dither
+    ims = [
+        Image.fromarray(f)
+        .resize(size, Image.Resampling.BILINEAR)
+        .quantize(64, dither=Image.Dither.NONE)
+        for f in frames[::stride]
+    ]
     ms = max(20, round(stride / fps * 100) * 10)
     ims[0].save(path, save_all=True, append_images=ims[1:], duration=ms, loop=0, optimize=True)
     return path
