@@ -10,9 +10,12 @@ During the first `ramp_s` seconds the commanded posture moves linearly from the 
 to the program output (paper section 4).
 
 Time is the integer control step k (t = k * control_dt). The phase and the ramp are functions
-of k alone, read from exact tables, so every path (the MJX rollout, the MuJoCo C reference, an
-exported controller) feeds the programs bit-identical values and the phase wrap is exact: the
-oscillator period must be a whole, even number of control periods.
+of k alone, read from tables computed in float64 and rounded once to float32, so the phase wrap
+is exact (the oscillator period must be a whole, even number of control periods) and every path
+(the MJX rollout, the MuJoCo C reference, an exported controller) reads the same values. The
+rest is float32 arithmetic as XLA does it: on a CPU it fuses z + dt * z_dot and the ramp's
+q0 + r * (q - q0) into multiply-adds and turns a division by a constant into a product with
+its reciprocal; mjxgp.analysis.codegen writes the same operations out for the robot.
 
 A right-hand side is any function `rhs(params, inputs) -> zdot` with inputs f32[2, 4, 11]
 (legs x programs x INPUT_NAMES) and zdot f32[2, 4] (rad/s): the GP interpreter is one, the
@@ -111,12 +114,17 @@ def phases(k: jax.Array, cfg: CPGConfig) -> tuple[jax.Array, jax.Array]:
     return phi, jnp.float32(2.0 * np.pi * cfg.frequency_hz)
 
 
+def ramp_table(cfg: CPGConfig) -> np.ndarray:
+    """f32[R + 1]: the ramp's share min(k, R) / R at k = 0 .. R, R = cfg.ramp_steps (all 1 when
+    R = 0), computed in float64 and rounded once to float32."""
+    r = cfg.ramp_steps
+    return (np.arange(r + 1) / max(r, 1)).astype(np.float32) if r else np.ones(1, np.float32)
+
+
 def ramp(k: jax.Array, cfg: CPGConfig) -> jax.Array:
-    """f32 in [0, 1]: share of the way from the initial posture at control step k."""
-    if cfg.ramp_steps == 0:
-        return jnp.float32(1.0)
-    # an exact int/int ratio in float32: the same bits in every path
-    return jnp.minimum(k, cfg.ramp_steps).astype(jnp.float32) / jnp.float32(cfg.ramp_steps)
+    """f32 in [0, 1]: share of the way from the initial posture at control step k. A table
+    lookup, not a division: XLA would turn k / R into k * (1 / R), whose rounding differs."""
+    return jnp.asarray(ramp_table(cfg))[jnp.minimum(k, cfg.ramp_steps)]
 
 
 def normalise_sensors(
@@ -162,14 +170,6 @@ def program_inputs(z: jax.Array, k: jax.Array, sensors: jax.Array, cfg: CPGConfi
     return jnp.concatenate([head, z[..., None], tail], axis=-1)
 
 
-def _unfused(x: jax.Array) -> jax.Array:
-    """x, computed apart from what consumes it. XLA contracts a product and a sum into one
-    fused multiply-add wherever both land in one kernel, and which ones do depends on the
-    surrounding program (the MJX loop, the MuJoCo C path's small jit, the GPU); a barrier
-    between the two keeps the result the same bits in every path."""
-    return jax.lax.optimization_barrier(x)
-
-
 def leg_targets(z: jax.Array) -> jax.Array:
     """f32[..., 2, 6] joint targets in LEG_JOINTS order from z f32[..., 2, 4].
 
@@ -187,7 +187,7 @@ def commanded(z: jax.Array, k: jax.Array, cfg: CPGConfig) -> jax.Array:
     """f32[2, 6] servo targets at control step k: the ramp from the initial posture to
     leg_targets(z)."""
     q0 = leg_targets(initial_z(cfg))
-    return q0 + _unfused(ramp(k, cfg) * (leg_targets(z) - q0))
+    return q0 + ramp(k, cfg) * (leg_targets(z) - q0)
 
 
 def controller_step(
@@ -210,7 +210,7 @@ def controller_step(
     """
     k = jnp.asarray(k, jnp.int32)
     zdot = rhs(params, program_inputs(z, k, sensors, cfg))
-    z_new = z + _unfused(cfg.control_dt * zdot)
+    z_new = z + cfg.control_dt * zdot
     finite = jnp.all(jnp.isfinite(z_new))
     z_next = jnp.where(finite, z_new, z)
     q = commanded(z_new, k + 1, cfg)
