@@ -17,6 +17,7 @@ import numpy as np
 
 from mjxgp.sim.cpg import CPGConfig, initial_z, leg_targets
 from mjxgp.sim.model import RobotIndex, default_model, robot_index
+from mjxgp.sim.randomise import RobustConfig
 from mjxgp.sim.terrain import contact_planes, height, terrain_id
 
 
@@ -39,6 +40,8 @@ class SimConfig:
     substep_unroll: int = 1
     fall_height: float = 0.2  # m; standing crouched the torso origin is at about 0.33 m
     fall_tilt_deg: float = 50.0
+    # evaluation under randomised conditions (issue 12); off: the paper's single world
+    robust: RobustConfig = RobustConfig()
 
     def __post_init__(self) -> None:
         dt = self.timestep
@@ -93,14 +96,19 @@ def place_ground(d: mujoco.MjData, idx: RobotIndex, terrain: int) -> None:
     d.mocap_quat[idx.sphere_mocap] = np.asarray(quat)
 
 
-def initial_data(m: mujoco.MjModel, terrain: str, cpg: CPGConfig) -> mujoco.MjData:
+def initial_data(
+    m: mujoco.MjModel, terrain: str, cpg: CPGConfig, pose: np.ndarray | None = None
+) -> mujoco.MjData:
     """The start state on a terrain: the initial posture, torso at x = y = 0, soles resting on
-    the ground (1 mm above it), at rest."""
+    the ground (1 mm above it), at rest. `pose` f[2, 6] (rad) offsets the leg joints from the
+    posture (sim.robust), the servo targets staying at the posture."""
     idx = robot_index(m)
     d = mujoco.MjData(m)
     q = np.asarray(leg_targets(initial_z(cpg)))
     d.qpos[idx.leg_qpos.ravel()] = q.ravel()
     d.ctrl[idx.leg_ctrl.ravel()] = q.ravel()
+    if pose is not None:
+        d.qpos[idx.leg_qpos.ravel()] += np.asarray(pose, np.float64).ravel()
     mujoco.mj_kinematics(m, d)
     radius = m.geom_size[idx.sphere_geoms, 0]
     lowest = np.min(d.geom_xpos[idx.sphere_geoms, 2] - radius)

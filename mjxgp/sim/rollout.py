@@ -3,6 +3,11 @@
 All individuals and all stages advance together: one lax.scan over control periods, each
 period vmapped over worlds (individuals x stages) and holding an inner scan over the physics
 substeps. There is no Python loop over individuals, stages or steps.
+
+With sim.robust enabled (mjxgp.sim.randomise) the worlds are individuals x stages x k, each
+with its own drawn conditions: the randomised model fields are batched per world (vmapped
+with in_axes 0, the rest of the model shared, as MuJoCo Playground's domain randomisation
+does) and eq. 8 is aggregated over the k worlds. Disabled, the code path is the paper's.
 """
 
 from __future__ import annotations
@@ -29,8 +34,20 @@ from mjxgp.sim.cpg import (
 from mjxgp.sim.fitness import fitness
 from mjxgp.sim.model import RobotIndex, leg_leg, robot_index
 from mjxgp.sim.physics import TORQUE_LIMIT_SHARE, SimConfig, build_model, fallen, initial_data
+from mjxgp.sim.randomise import (
+    MODEL_FIELDS,
+    Perturbation,
+    RobustConfig,
+    add_noise,
+    aggregate,
+    draw_worlds,
+    kick,
+    model_fields,
+    nominal,
+    period_draws,
+)
 from mjxgp.sim.scenario import Scenario
-from mjxgp.sim.terrain import contact_planes, terrain_id
+from mjxgp.sim.terrain import contact_planes, height, terrain_id
 
 
 @jax.tree_util.register_dataclass
@@ -57,8 +74,27 @@ class Trajectory:
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
+class Worlds:
+    """Every perturbed world's outcome (sim.robust), k worlds per individual and stage."""
+
+    fitness: jax.Array  # f32[N, k] eq. 8 of world column j over the stages
+    forward: jax.Array  # f32[N, S, k]
+    lateral: jax.Array  # f32[N, S, k]
+    fell: jax.Array  # bool[N, S, k]
+    invalid: jax.Array  # bool[N, k] v_nan in any stage of column j
+    representative: jax.Array  # int32[N] the column standing for the individual (aggregate)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
 class EvalResult:
-    """Per individual and stage. Displacements are the torso's, from the stage's start (m)."""
+    """Per individual and stage. Displacements are the torso's, from the stage's start (m).
+
+    With sim.robust the fitness is eq. 8 aggregated over the k world columns (column j holds
+    world j of every stage; eq. 8 per column, fall and v_nan per world), and forward, lateral,
+    fell and invalid are those of the representative column (mjxgp.sim.randomise.aggregate):
+    the worst for min, the order statistic for quantile, the one nearest the mean for mean.
+    `worlds` keeps them all."""
 
     fitness: jax.Array  # f32[N], eq. 8
     forward: jax.Array  # f32[N, S]
@@ -66,6 +102,7 @@ class EvalResult:
     fell: jax.Array  # bool[N, S] v_fall
     invalid: jax.Array  # bool[N] v_nan: impossible joint position or non-finite state
     trajectory: Trajectory | None = None
+    worlds: Worlds | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -77,6 +114,7 @@ class _World:
     done: jax.Array  # bool
     fell: jax.Array  # bool
     invalid: jax.Array  # bool
+    start: mjx.Data | None = None  # the world's own start state (sim.robust only)
 
 
 def normal_rows(mx: mjx.Model, d: mjx.Data) -> tuple[np.ndarray, np.ndarray]:
@@ -132,8 +170,12 @@ def make_evaluator(
 ) -> Callable[[Any], EvalResult]:
     """Build the jitted population evaluation for a scenario.
 
-    The returned function takes the individuals' parameters with a leading axis N and returns
-    an EvalResult. By default the controller is the GP interpreter (`gp` settings): the
+    The returned function `evaluate(params, key=None)` takes the individuals' parameters with
+    a leading axis N and returns an EvalResult. With sim.robust enabled (and `record` off:
+    recording replays the unperturbed world) `key` is required: uint32[N, 2] (one per
+    individual), uint32[2] (one for all), or a Perturbation[N, S, k] given outright; world
+    (s, j) of individual i is drawn from fold_in(fold_in(key_i, s), j). Disabled, `key` is
+    ignored. By default the controller is the GP interpreter (`gp` settings): the
     parameters are Programs[N, 4, L], lowered once per call. Any other right-hand side
     `rhs(params_i, inputs)` may be given (mjxgp.sim.cpg), with an optional `prepare(params)`
     applied once to the whole batch before the loop. `feedback=False` replaces
@@ -145,6 +187,7 @@ def make_evaluator(
     results equal a single device's. The function also works inside an outer jit.
     """
     sim = sim or SimConfig()
+    robust = sim.robust if not record else RobustConfig()
     if rhs is None:
         rhs, prepare = functools.partial(lowered_rhs, cfg=gp or GPConfig()), lower
     m = build_model(sim)
@@ -163,13 +206,16 @@ def make_evaluator(
     torso, feet = idx.torso_body, jnp.asarray(idx.foot_bodies)
     leg_dof = jnp.asarray(idx.leg_dof.ravel())
     contact_rows = normal_rows(mx, mjx.make_data(m))
+    nom = nominal(m, idx)
 
-    def physics_step(d: mjx.Data, terrain: jax.Array) -> mjx.Data:
+    def place(d: mjx.Data, terrain: jax.Array) -> mjx.Data:
         pos, quat = contact_planes(d.geom_xpos[spheres], terrain)
-        d = d.replace(
+        return d.replace(
             mocap_pos=d.mocap_pos.at[mocap].set(pos), mocap_quat=d.mocap_quat.at[mocap].set(quat)
         )
-        return mjx.step(mx, d)
+
+    def physics_step(d: mjx.Data, terrain: jax.Array, model: mjx.Model = mx) -> mjx.Data:
+        return mjx.step(model, place(d, terrain))
 
     def servo_stats(d: mjx.Data) -> tuple[jax.Array, ...]:
         """What a physics step says of the robot's plausibility (see Trajectory)."""
@@ -183,15 +229,18 @@ def make_evaluator(
         dd = physics_step(dd, terrain)
         return dd, (servo_stats(dd) if record else None)
 
+    def read_sensors(d: mjx.Data, accel_noise=None, gyro_noise=None, p=None) -> jax.Array:
+        accel = d.sensordata[idx.accel_adr : idx.accel_adr + 3]
+        gyro = d.sensordata[idx.gyro_adr : idx.gyro_adr + 3]
+        if p is not None:
+            accel = add_noise(accel, accel_noise, p.noise[0])
+            gyro = add_noise(gyro, gyro_noise, p.noise[1])
+        sensors = normalise_sensors(accel, gyro, d.sensordata[idx.touch_adr], cpg)
+        return sensors if feedback else jnp.zeros_like(sensors)
+
     def control_period(params, terrain, d0, w: _World, k):
         d = w.data
-        sensors = normalise_sensors(
-            d.sensordata[idx.accel_adr : idx.accel_adr + 3],
-            d.sensordata[idx.gyro_adr : idx.gyro_adr + 3],
-            d.sensordata[idx.touch_adr],
-            cpg,
-        )
-        sensors = sensors if feedback else jnp.zeros_like(sensors)
+        sensors = read_sensors(d)
         z, q, bad = controller_step(rhs, params, w.z, k, sensors, leg_range, cpg)
         # what the programs read this period (recomputed only when recording; XLA shares it)
         inputs = program_inputs(w.z, k, sensors, cpg)[:, 0] if record else None
@@ -199,25 +248,10 @@ def make_evaluator(
         d, stats = jax.lax.scan(
             lambda dd, _: substep(dd, terrain), d, None, n_sub, unroll=sim.substep_unroll
         )
-        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-        # a world whose physics blew up restarts from its start state, so no NaN spreads
-        d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, d0)
-        pos = d.xpos[torso]
-        disp_now = pos[:2] - d0.xpos[torso, :2]
-        fell_now = fallen(pos, d.xmat[torso, 2, 2], terrain, sim) & finite
-        live = ~w.done
-        disp = jnp.where(live & finite, disp_now, w.disp)
-        done = w.done | ~finite | fell_now | (disp[0] >= max_forward)
-        w = _World(
-            data=d,
-            z=z,
-            disp=disp,
-            done=done,
-            fell=w.fell | (live & fell_now),
-            invalid=w.invalid | bad | ~finite,
-        )
+        w = end_period(d, d0, w, z, bad, terrain)
         if not record:
             return w, None
+        d, pos = w.data, w.data.xpos[torso]
         xmat = d.xmat[feet]
         force, torque_share, speed_share, speed = stats
         rec = (
@@ -237,6 +271,58 @@ def make_evaluator(
         )
         return w, rec
 
+    def end_period(d: mjx.Data, d0: mjx.Data, w: _World, z, bad, terrain) -> _World:
+        """After a period's physics: restart a blown-up world, track displacement and falls."""
+        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        # a world whose physics blew up restarts from its start state, so no NaN spreads
+        d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, d0)
+        pos = d.xpos[torso]
+        disp_now = pos[:2] - d0.xpos[torso, :2]
+        fell_now = fallen(pos, d.xmat[torso, 2, 2], terrain, sim) & finite
+        live = ~w.done
+        disp = jnp.where(live & finite, disp_now, w.disp)
+        done = w.done | ~finite | fell_now | (disp[0] >= max_forward)
+        return _World(
+            data=d,
+            z=z,
+            disp=disp,
+            done=done,
+            fell=w.fell | (live & fell_now),
+            invalid=w.invalid | bad | ~finite,
+            start=w.start,
+        )
+
+    def robust_period(params, terrain, model: mjx.Model, w: _World, k, p: Perturbation):
+        """control_period in a perturbed world (mjxgp.sim.randomise gives the semantics)."""
+        d = w.data
+        arrival, accel_noise, gyro_noise = period_draws(p, k, m.opt.timestep, n_sub)
+        sensors = read_sensors(d, accel_noise, gyro_noise, p)
+        z, q, bad = controller_step(rhs, params, w.z, k, sensors, leg_range, cpg)
+        d = d.replace(qvel=kick(d.qvel, p, k))
+
+        def sub(dd: mjx.Data, i: jax.Array):
+            # the new command reaches the servos `arrival` physics steps into the period
+            cmd = jnp.where(i >= arrival, q.ravel(), dd.ctrl[leg_ctrl])
+            dd = dd.replace(ctrl=dd.ctrl.at[leg_ctrl].set(cmd))
+            return physics_step(dd, terrain, model), None
+
+        d, _ = jax.lax.scan(sub, d, jnp.arange(n_sub), unroll=sim.substep_unroll)
+        d = d.replace(ctrl=d.ctrl.at[leg_ctrl].set(q.ravel()))  # arrived by the period's end
+        return end_period(d, w.start, w, z, bad, terrain), None
+
+    radius = jnp.asarray(m.geom_size[idx.sphere_geoms, 0])
+    leg_qpos = jnp.asarray(idx.leg_qpos.ravel())
+
+    def world_start(model: mjx.Model, d: mjx.Data, pose: jax.Array, terrain) -> mjx.Data:
+        """physics.initial_data in a perturbed world: posture offset by `pose`, resting 1 mm
+        above the ground, every derived quantity computed in the world's own model."""
+        qpos = d.qpos.at[leg_qpos].add(pose.ravel())
+        d = mjx.kinematics(model, d.replace(qpos=qpos))
+        lift = height(jnp.float32(0.0), terrain) + 0.001 - jnp.min(d.geom_xpos[spheres, 2] - radius)
+        # the planes go under the lifted spheres; one forward then computes everything
+        d = place(d.replace(geom_xpos=d.geom_xpos.at[:, 2].add(lift)), terrain)
+        return mjx.forward(model, d.replace(qpos=qpos.at[2].add(lift)))
+
     # worlds: [N individuals, S stages]; params are shared by the stages of an individual
     over_stages = jax.vmap(control_period, in_axes=(None, 0, 0, 0, None))
     over_worlds = jax.vmap(over_stages, in_axes=(0, None, None, 0, None))
@@ -250,8 +336,20 @@ def make_evaluator(
             return tree
         return jax.lax.with_sharding_constraint(tree, by_world)
 
+    if robust.enabled:
+        return _robust(
+            (mx, nom, start, terrains, steps),
+            scenario,
+            sim,
+            prepare,
+            robust_period,
+            world_start,
+            shard,
+            len(devices),
+        )
+
     @jax.jit
-    def evaluate(params: Any) -> EvalResult:
+    def evaluate(params: Any, key: Any = None) -> EvalResult:
         n_real = jax.tree.leaves(params)[0].shape[0]
         pad = -n_real % len(devices)
         if pad:  # repeat the last individual; its copies are dropped below
@@ -290,6 +388,97 @@ def make_evaluator(
             fell=w.fell,
             invalid=invalid,
             trajectory=traj,
+        )
+
+    return evaluate
+
+
+def _robust(
+    setup: tuple,
+    scenario: Scenario,
+    sim: SimConfig,
+    prepare: Callable[[Any], Any] | None,
+    period: Callable,
+    world_start: Callable,
+    shard: Callable[[Any], Any],
+    n_devices: int,
+) -> Callable[..., EvalResult]:
+    """make_evaluator's evaluation with sim.robust: worlds [N, S, k], each its own model.
+
+    setup: (mx, nominal, start states [S], terrain ids int32[S], control periods per stage);
+    `period` and `world_start` are make_evaluator's robust_period and world_start."""
+    mx, nom, start, terrains, steps = setup
+    robust, cpg = sim.robust, sim.cpg
+    s, k = scenario.n_stages, robust.k
+    # the randomised fields are batched per world (in_axes 0), the rest of the model shared
+    axes = jax.tree.map(lambda _: None, mx).tree_replace({f: 0 for f in MODEL_FIELDS})
+    base = {f: getattr(mx, f) for f in MODEL_FIELDS}
+    over_k = jax.vmap(period, in_axes=(None, None, axes, 0, None, 0))
+    over_s = jax.vmap(over_k, in_axes=(None, 0, axes, 0, None, 0))
+    over_n = jax.vmap(over_s, in_axes=(0, None, axes, 0, None, 0))
+    starts = jax.vmap(  # [N, S, k]: stages read their own start and terrain
+        jax.vmap(jax.vmap(world_start, in_axes=(axes, None, 0, None)), in_axes=(axes, 0, 0, 0)),
+        in_axes=(axes, None, 0, None),
+    )
+    per_world = jax.vmap(jax.vmap(jax.vmap(lambda p: model_fields(jnp, base, p, nom))))
+
+    @jax.jit
+    def evaluate(params: Any, key: Any = None) -> EvalResult:
+        if key is None:
+            raise ValueError("sim.robust.enabled: the evaluation needs a key (or perturbations)")
+        n_real = jax.tree.leaves(params)[0].shape[0]
+        if isinstance(key, Perturbation):
+            pert = key
+        else:
+            keys = jnp.broadcast_to(key, (n_real, 2)) if key.ndim == 1 else key
+            pert = draw_worlds(keys, s, robust, nom, cpg.control_dt, steps)
+        pad = -n_real % n_devices
+        if pad:  # repeat the last individual; its copies are dropped below
+            params, pert = jax.tree.map(
+                lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), (params, pert)
+            )
+        params = shard(params if prepare is None else prepare(params))
+        pert = shard(pert)
+        n = n_real + pad
+        model = mx.tree_replace(shard(per_world(pert)))
+        d0 = shard(starts(model, start, pert.pose, terrains))
+        z0 = initial_z(cpg)
+        world = _World(
+            data=d0,
+            z=jnp.broadcast_to(z0, (n, s, k, *z0.shape)),
+            disp=jnp.zeros((n, s, k, 2)),
+            done=jnp.zeros((n, s, k), bool),
+            fell=jnp.zeros((n, s, k), bool),
+            invalid=jnp.zeros((n, s, k), bool),
+            start=d0,
+        )
+
+        def body(w, t):
+            w, _ = over_n(params, terrains, model, w, t, pert)
+            return shard(w), None
+
+        w, _ = jax.lax.scan(body, shard(world), jnp.arange(steps))
+        w = jax.tree.map(lambda a: a[:n_real], dataclasses.replace(w, data=None, start=None))
+        forward, lateral, fell = w.disp[..., 0], w.disp[..., 1], w.fell  # [N, S, k]
+        invalid = jnp.any(w.invalid, axis=1)  # [N, k]: v_nan of a column is any stage's
+        columns = lambda x: jnp.swapaxes(x, 1, 2).reshape(n_real * k, s)  # noqa: E731
+        f = fitness(
+            columns(forward),
+            columns(lateral),
+            columns(fell),
+            invalid.reshape(-1),
+            scenario.c_fall,
+            scenario.c_nan,
+        ).reshape(n_real, k)
+        fit, rep = aggregate(f, robust.aggregate, robust.quantile)
+        pick = lambda x: jnp.take_along_axis(x, rep[:, None, None], 2)[:, :, 0]  # noqa: E731
+        return EvalResult(
+            fitness=fit,
+            forward=pick(forward),
+            lateral=pick(lateral),
+            fell=pick(fell),
+            invalid=jnp.take_along_axis(invalid, rep[:, None], 1)[:, 0],
+            worlds=Worlds(f, forward, lateral, fell, invalid, rep),
         )
 
     return evaluate
