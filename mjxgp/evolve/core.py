@@ -9,7 +9,9 @@ State semantics (what a checkpoint at generation ``g`` holds, see :class:`Evolut
 ``programs`` is population ``g``, not yet evaluated; ``keys`` is the key that will vary it into
 population ``g + 1``; ``parents`` is the evaluation of population ``g - 1`` (the fitnesses that
 selected population ``g``); ``champion`` is the best individual of generations ``0 .. g - 1``.
-Evaluation is deterministic, so resuming from this state continues the run exactly.
+Evaluation is deterministic, so resuming from this state continues the run exactly. With
+``sim.robust`` the evaluation's worlds are drawn from a key derived from ``keys`` (see
+:func:`evaluation_keys`): the checkpoint holds it, so a resumed run meets the same worlds.
 """
 
 from __future__ import annotations
@@ -25,14 +27,16 @@ import jax.numpy as jnp
 from mjxgp import gp
 from mjxgp.config import TrainConfig
 from mjxgp.gp import PAD, Programs
+from mjxgp.sim.randomise import EVAL_STREAM
 
 FeasibleFn = Callable[[Programs], jax.Array]
 """``Programs[N, 4, L] -> bool[N, 4]``: which motor programs pass the feasibility check
 (:func:`mjxgp.sim.openloop.make_feasibility_check`); an individual passes when all four do."""
 
-EvaluateFn = Callable[[Programs], Any]
+EvaluateFn = Callable[..., Any]
 """``Programs[N, 4, L] -> EvalResult`` with ``fitness f32[N]``, ``forward``/``lateral``
-``f32[N, S]`` (m), ``fell bool[N, S]``, ``invalid bool[N]`` (see :mod:`mjxgp.sim`)."""
+``f32[N, S]`` (m), ``fell bool[N, S]``, ``invalid bool[N]`` (see :mod:`mjxgp.sim`); with
+``sim.robust`` enabled it is called ``(programs, keys uint32[N, 2])``."""
 
 # A non-finite fitness would poison selection and the statistics: count it as a failure worse
 # than any penalty of eq. 8 (c_nan = 10 in the paper).
@@ -327,11 +331,39 @@ def program_lengths(programs: Programs) -> jax.Array:
     return jnp.sum(programs.ops != PAD, axis=-1)
 
 
-def evaluate(programs: Programs, evaluate_fn: EvaluateFn) -> Evaluation:
-    """Evaluate ``Programs[R, C, P, 4, L]`` in ONE call of ``evaluate_fn`` on R*C*P individuals."""
+def evaluation_keys(state: EvolutionState, cfg: TrainConfig) -> jax.Array | None:
+    """uint32[R, C, P, 2]: the key of each individual's perturbed worlds (``sim.robust``), or
+    None when it is off.
+
+    ``fold_in(state.keys[r, c], EVAL_STREAM)``: derived, never split from the variation key,
+    so the variation streams are those of a run without ``sim.robust``, and fresh each
+    generation as ``state.keys`` is. ``robust.fresh=false`` uses ``PRNGKey(robust.seed)``
+    instead (the same worlds every generation, run and controller). ``robust.common`` gives
+    every individual of a population the same key (the same worlds, a fair comparison);
+    otherwise individual i gets ``fold_in(key, i)``."""
+    rb = cfg.sim.robust
+    if not rb.enabled:
+        return None
+    r, c, p = state.programs.ops.shape[:3]
+    fold = jax.random.fold_in
+    if rb.fresh:
+        base = jax.vmap(jax.vmap(lambda k: fold(k, EVAL_STREAM)))(state.keys)
+    else:
+        base = jnp.broadcast_to(fold(jax.random.PRNGKey(rb.seed), EVAL_STREAM), (r, c, 2))
+    if rb.common:
+        return jnp.broadcast_to(base[:, :, None], (r, c, p, 2))
+    per = jax.vmap(lambda k: jax.vmap(lambda i: fold(k, i))(jnp.arange(p)))
+    return jax.vmap(per)(base)
+
+
+def evaluate(
+    programs: Programs, evaluate_fn: EvaluateFn, keys: jax.Array | None = None
+) -> Evaluation:
+    """Evaluate ``Programs[R, C, P, 4, L]`` in ONE call of ``evaluate_fn`` on R*C*P individuals
+    (with ``keys`` uint32[R, C, P, 2], the perturbed worlds' keys, when given)."""
     lead = programs.ops.shape[:3]
     flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]), programs)
-    res = evaluate_fn(flat)
+    res = evaluate_fn(flat) if keys is None else evaluate_fn(flat, keys.reshape(-1, 2))
 
     def back(x: jax.Array) -> jax.Array:
         return jnp.reshape(x, lead + x.shape[1:])
@@ -418,7 +450,7 @@ def step(
     Pure: the same state gives the same result. Jit it with ``evaluate_fn`` and ``cfg`` static
     (see :func:`jit_step`).
     """
-    ev = evaluate(state.programs, evaluate_fn)
+    ev = evaluate(state.programs, evaluate_fn, evaluation_keys(state, cfg))
     fitness = jnp.nan_to_num(
         ev.fitness, nan=FITNESS_FLOOR, posinf=FITNESS_FLOOR, neginf=FITNESS_FLOOR
     )

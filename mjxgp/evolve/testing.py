@@ -57,6 +57,24 @@ def fake_evaluator(n_stages: int = 1) -> Callable[[Programs], FakeResult]:
     return evaluate
 
 
-def make_fake_evaluate(cfg: TrainConfig) -> Callable[[Programs], FakeResult]:
+@functools.cache
+def fake_robust_evaluator(n_stages: int = 1) -> Callable[[Programs, jax.Array], FakeResult]:
+    """``(Programs[N, 4, L], keys uint32[N, 2]) -> FakeResult`` for ``sim.robust``: the fake's
+    scores plus a "perturbation" of up to 1 cm drawn from each individual's key, so tests can
+    see which key an individual was evaluated with."""
+    plain = fake_evaluator(n_stages)
+
+    @jax.jit
+    def evaluate(programs: Programs, keys: jax.Array) -> FakeResult:
+        r = plain(programs)
+        noise = jax.vmap(lambda k: jax.random.uniform(k, (), jnp.float32, 0.0, 0.01))(keys)
+        return dataclasses.replace(r, fitness=r.fitness + noise, forward=r.forward + noise[:, None])
+
+    return evaluate
+
+
+def make_fake_evaluate(cfg: TrainConfig) -> Callable[..., FakeResult]:
     """``train.run(..., make_evaluate=make_fake_evaluate)``: the fake for ``cfg``'s stages."""
+    if cfg.sim.robust.enabled:
+        return fake_robust_evaluator(len(cfg.scenario.terrains))
     return fake_evaluator(len(cfg.scenario.terrains))

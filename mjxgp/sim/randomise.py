@@ -115,7 +115,7 @@ class RobustConfig:
         default=0.004, metadata={"help": "s, +- on the command's arrival, every period"}
     )
     accel_noise: float = dataclasses.field(
-        default=0.05 * 9.81, metadata={"help": "m/s^2, +- accelerometer noise (Playground)"}
+        default=0.4905, metadata={"help": "m/s^2, +- accelerometer noise (0.05 g, Playground)"}
     )
     gyro_noise: float = dataclasses.field(
         default=0.2, metadata={"help": "rad/s, +- gyro noise (Playground)"}

@@ -32,6 +32,7 @@ from mjxgp.sim.physics import (
     initial_data,
     place_ground,
 )
+from mjxgp.sim.randomise import Perturbation, nominal, period_draws, perturb_c_model
 from mjxgp.sim.scenario import Scenario
 from mjxgp.sim.terrain import terrain_id
 
@@ -83,6 +84,7 @@ def _servo_stats(m: mujoco.MjModel, d: mujoco.MjData, idx: RobotIndex) -> tuple:
 
 
 _fallen = jax.jit(fallen, static_argnums=3)
+_period_draws = jax.jit(period_draws, static_argnums=(2, 3))
 _RECORDED = tuple(f.name for f in dataclasses.fields(StageResult))[4:]
 
 
@@ -95,13 +97,20 @@ def simulate_stage(
     *,
     feedback: bool = True,
     model: mujoco.MjModel | None = None,
+    perturbation: Perturbation | None = None,
 ) -> StageResult:
-    """Run one individual (`params` unbatched) on stage `stage` of `scenario` in MuJoCo C."""
+    """Run one individual (`params` unbatched) on stage `stage` of `scenario` in MuJoCo C.
+
+    `perturbation` (one world, unbatched; mjxgp.sim.randomise) runs it in that world, with
+    the semantics of the MJX rollout's sim.robust worlds."""
     m = model if model is not None else build_model(sim)
     idx = robot_index(m)
     name = scenario.terrains[stage]
     tid = terrain_id(name)
-    d = initial_data(m, name, sim.cpg)
+    p = None if perturbation is None else jax.tree.map(np.asarray, perturbation)
+    if p is not None:
+        m = perturb_c_model(m, p, nominal(m, idx))
+    d = initial_data(m, name, sim.cpg, pose=None if p is None else p.pose)
     cpg = sim.cpg
     n_sub = sim.n_substeps(m)
     steps = round(scenario.duration_s / cpg.control_dt)
@@ -112,21 +121,32 @@ def simulate_stage(
     fell = invalid = done = False
     rec: dict[str, list] = {f: [] for f in _RECORDED}
     for k in range(steps):
+        accel = d.sensordata[idx.accel_adr : idx.accel_adr + 3].copy()
+        gyro = d.sensordata[idx.gyro_adr : idx.gyro_adr + 3].copy()
+        arrival = 0
+        if p is not None:
+            arrival, accel_noise, gyro_noise = _period_draws(p, np.int32(k), m.opt.timestep, n_sub)
+            arrival = int(arrival)
+            if p.noise[0] > 0:
+                accel += np.asarray(accel_noise)
+            if p.noise[1] > 0:
+                gyro += np.asarray(gyro_noise)
         sensors = normalise_sensors(
-            jnp.asarray(d.sensordata[idx.accel_adr : idx.accel_adr + 3]),
-            jnp.asarray(d.sensordata[idx.gyro_adr : idx.gyro_adr + 3]),
-            jnp.asarray(d.sensordata[idx.touch_adr]),
-            cpg,
+            jnp.asarray(accel), jnp.asarray(gyro), jnp.asarray(d.sensordata[idx.touch_adr]), cpg
         )
         if not feedback:
             sensors = jnp.zeros_like(sensors)
         z, q, bad, inputs = _controller(rhs, params, z, np.int32(k), sensors, leg_range, cpg)
-        d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()
+        if p is not None and k == p.push_step:  # the kick comes after the sensors were read
+            d.qvel[0:2] += p.push
         stats = []
-        for _ in range(n_sub):
+        for i in range(n_sub):
+            if i == arrival:  # the command reaches the servos (at once without sim.robust)
+                d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()
             place_ground(d, idx, tid)
             mujoco.mj_step(m, d)
             stats.append(_servo_stats(m, d, idx))
+        d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()  # arrived by the period's end
         force, torque_share, speed_share, speed = zip(*stats, strict=True)
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         invalid = invalid or bool(bad) or not finite
