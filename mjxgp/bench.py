@@ -7,15 +7,19 @@ Measured in one run, on one machine, with one population:
   sensors, so their servo commands are a function of time alone and are computed beforehand
   by the same controller code; on flat ground the contact planes never need to move, so C
   runs with no Python in its loop;
-- interpreter: the GP interpreter alone; variation: one generation's variation step alone.
+- interpreter: the GP interpreter alone; variation: one generation's variation step alone;
+- transfer (issue 12): the population in MuJoCo C at the reference settings, unperturbed and
+  in `transfer.k` held-out perturbed worlds (walk rate, forward distance, lateral drift).
 Prints a table with the ratios and writes everything to a JSON file.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
+import operator
 import os
 import platform
 import statistics
@@ -37,13 +41,25 @@ from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation
 from mjxgp.gp.bench import interpreter_throughput
 from mjxgp.sim import SCENARIOS, SimConfig, gait, make_evaluator
 from mjxgp.sim.fitness import fitness
-from mjxgp.sim.model import MODEL_PATH
+from mjxgp.sim.model import MODEL_PATH, robot_index
 from mjxgp.sim.openloop import open_loop_controls
 from mjxgp.sim.physics import build_model, fallen, initial_data
+from mjxgp.sim.randomise import TRANSFER_STREAM, RobustConfig, draw_worlds, nominal
+from mjxgp.sim.reference import simulate_stage
 from mjxgp.sim.rollout import lowered_rhs
 from mjxgp.sim.terrain import terrain_id
 
-PARTS = ("mjx", "c", "interpreter", "variation", "breakdown", "scaling", "fidelity", "physics")
+PARTS = (
+    "mjx",
+    "c",
+    "interpreter",
+    "variation",
+    "breakdown",
+    "scaling",
+    "fidelity",
+    "physics",
+    "transfer",
+)
 DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
 
 
@@ -65,6 +81,11 @@ class BenchConfig:
     # instead of the seeds and random individuals: a run folder (the population of its newest
     # checkpoint) or a run's best.jsonl (every generation's best); first run, controller 1
     population_from: str = ""
+    # transfer: the held-out worlds (transfer.k of them, every range of sim.robust's defaults,
+    # pushes included), drawn from fold_in(PRNGKey(transfer_seed), TRANSFER_STREAM): a key no
+    # training run derives its worlds from
+    transfer: RobustConfig = RobustConfig(enabled=True, k=8)
+    transfer_seed: int = 1
     seed: int = 0
     out: str = "bench.json"
     sim: SimConfig = SimConfig()
@@ -86,6 +107,10 @@ class BenchConfig:
             )
         if not 0 <= self.seed < 2**32:
             raise ValueError(f"seed must be in [0, 2**32), got {self.seed}")
+        if not 0 <= self.transfer_seed < 2**32:
+            raise ValueError(f"transfer_seed must be in [0, 2**32), got {self.transfer_seed}")
+        if not self.transfer.enabled:
+            raise ValueError("transfer.enabled: the transfer worlds are perturbed ones")
         bad = set(self.parts) - set(PARTS)
         if bad:
             raise ValueError(f"parts: unknown {sorted(bad)}; choices: {list(PARTS)}")
@@ -303,6 +328,70 @@ def bench_fidelity(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
         name: {k: v.tolist() for k, v in o.items()} for name, o in sims.items()
     }
     return out
+
+
+def transfer_worlds(cfg: BenchConfig, horizon: float) -> Any:
+    """Perturbation[S, M]: the held-out worlds of the transfer part, at the reference model."""
+    sc = SCENARIOS[cfg.scenario]
+    m = build_model(cfg.reference)
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.transfer_seed), TRANSFER_STREAM)
+    steps = round(horizon / cfg.reference.cpg.control_dt)
+    nom = nominal(m, robot_index(m))
+    dt = cfg.reference.cpg.control_dt
+    worlds = draw_worlds(key[None], sc.n_stages, cfg.transfer, nom, dt, steps)
+    return jax.tree.map(lambda a: np.asarray(a[0]), worlds)
+
+
+def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
+    """Do the individuals walk in MuJoCo C at `cfg.reference` (a fine timestep, converged
+    solver), unperturbed and in M = `cfg.transfer.k` held-out perturbed worlds?
+
+    A world walks when no stage fell and nothing was v_nan. Per world the forward and lateral
+    displacements are means over the stages (m). Reported: the walk rate over individuals x
+    worlds, the median forward distance, the spread of the lateral drift (median and p90 of
+    |lateral|, and p10..p90), the same for the unperturbed worlds, and per individual."""
+    sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
+    ref = cfg.reference
+    m = build_model(ref)
+    worlds = transfer_worlds(cfg, horizon)
+    n, mm = programs.ops.shape[0], cfg.transfer.k
+    rhs = functools.partial(lowered_rhs, cfg=cfg.gp)
+    low = lower(programs)
+    shape = (n, mm + 1, sc.n_stages)  # world 0: unperturbed
+    fwd, lat = np.zeros(shape), np.zeros(shape)
+    bad = np.zeros(shape, bool)
+    print(f"[bench] transfer: MuJoCo C, {n} individuals x {mm + 1} worlds", flush=True)
+    for i, j, s in np.ndindex(shape):  # MuJoCo C: one world at a time
+        params = jax.tree.map(operator.itemgetter(i), low)
+        p = None if j == 0 else jax.tree.map(operator.itemgetter((s, j - 1)), worlds)
+        r = simulate_stage(rhs, params, sc, s, ref, model=m, perturbation=p)
+        fwd[i, j, s], lat[i, j, s], bad[i, j, s] = r.forward, r.lateral, r.fell or r.invalid
+    walked = ~bad.any(-1)  # [n, M + 1]
+    forward, lateral = fwd.mean(-1), lat.mean(-1)
+
+    def summary(sel: slice) -> dict[str, float]:
+        f, a = forward[:, sel], np.abs(lateral[:, sel])
+        return {
+            "walk_rate": float(walked[:, sel].mean()),
+            "median_forward_m": float(np.median(f)),
+            "median_abs_lateral_m": float(np.median(a)),
+            "p90_abs_lateral_m": float(np.quantile(a, 0.9)),
+            "lateral_p10_p90_m": [float(x) for x in np.quantile(lateral[:, sel], [0.1, 0.9])],
+        }
+
+    return {
+        "individuals": n,
+        "worlds": mm,
+        "perturbed": summary(slice(1, None)),
+        "unperturbed": summary(slice(0, 1)),
+        "per_individual": {
+            "walk_rate": walked[:, 1:].mean(-1).tolist(),
+            "median_forward_m": np.median(forward[:, 1:], -1).tolist(),
+            "unperturbed_walked": walked[:, 0].tolist(),
+            "forward_m": forward.tolist(),  # [n, M + 1], world 0 unperturbed
+            "lateral_m": lateral.tolist(),
+        },
+    }
 
 
 def bench_mjx(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
@@ -564,6 +653,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             out["fidelity"] = bench_fidelity(cfg, programs, horizon)
         elif part == "physics":
             out["physics"] = bench_physics(cfg)
+        elif part == "transfer":
+            out["transfer"] = bench_transfer(cfg, programs, horizon)
     if "mjx" in out and "median_s" in out.get("c", {}):
         out["mjx_over_c"] = out["mjx"]["sim_seconds_per_s"] / out["c"]["sim_seconds_per_s"]
     return out
@@ -633,6 +724,20 @@ def table(res: dict[str, Any]) -> str:
             )
     if "physics" in res:
         lines += physics_table(res["physics"])
+    if "transfer" in res:
+        r, ref = res["transfer"], res["config"]["reference"]
+        lines.append(
+            f"transfer to MuJoCo C at timestep {ref['timestep']} s, iterations "
+            f"{ref['iterations']}/{ref['ls_iterations']}: {r['individuals']} individuals"
+        )
+        for name in ("unperturbed", "perturbed"):
+            t = r[name]
+            worlds = f"{r['worlds']} held-out worlds" if name == "perturbed" else "1 world"
+            lines.append(
+                f"  {name:<11} ({worlds}): walk rate {100 * t['walk_rate']:.0f} %, median "
+                f"forward {t['median_forward_m']:.3f} m, |lateral| median "
+                f"{t['median_abs_lateral_m']:.3f} m, p90 {t['p90_abs_lateral_m']:.3f} m"
+            )
     if "mjx_over_c" in res:
         lines.append(f"MJX / MuJoCo C throughput: {res['mjx_over_c']:.2f}x")
     return "\n".join(lines)

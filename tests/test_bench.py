@@ -64,3 +64,33 @@ def test_physics_variants_remove_what_issue_10_added() -> None:
         assert np.all(m.dof_frictionloss[hinge] == (0.025 if servo else 0.0))
         assert np.allclose(m.dof_damping[hinge], 0.2019 if servo else 0.1)
         assert m.opt.timestep == 0.004 and m.opt.iterations == 1
+
+
+def test_transfer_on_a_run_population(smoke_run, tmp_path) -> None:
+    """The transfer part replays a run's generation bests in MuJoCo C, unperturbed and in
+    held-out perturbed worlds (here at the run's own settings, so it stays short)."""
+    from mjxgp.sim.randomise import RobustConfig
+
+    sim = SimConfig(cpg=CPGConfig(ramp_s=0.5))
+    cfg = bench.BenchConfig(
+        population=2,
+        horizon_s=0.5,
+        parts=("transfer",),
+        population_from=str(smoke_run / "best.jsonl"),
+        sim=sim,
+        reference=sim,
+        transfer=RobustConfig(enabled=True, k=2, push_at=(0.2, 0.6), push_speed=(0.2, 0.3)),
+        out=str(tmp_path / "t.json"),
+    )
+    res = bench.run(cfg)
+    t = res["transfer"]
+    assert t["individuals"] == 2 and t["worlds"] == 2
+    forward = np.asarray(t["per_individual"]["forward_m"])
+    assert forward.shape == (2, 3)  # world 0 unperturbed, then the held-out ones
+    assert np.all(forward[:, 1:] != forward[:, :1])  # every held-out world changed the walk
+    for name in ("perturbed", "unperturbed"):
+        assert 0.0 <= t[name]["walk_rate"] <= 1.0
+        assert t[name]["p90_abs_lateral_m"] >= t[name]["median_abs_lateral_m"] >= 0.0
+    assert "transfer to MuJoCo C" in bench.table(res)
+    other = bench.transfer_worlds(bench.BenchConfig(transfer_seed=2, sim=sim, reference=sim), 0.5)
+    assert not np.array_equal(bench.transfer_worlds(cfg, 0.5).friction, other.friction)

@@ -423,15 +423,22 @@ def _robust(
     per_world = jax.vmap(jax.vmap(jax.vmap(lambda p: model_fields(jnp, base, p, nom))))
 
     @jax.jit
+    def draw(keys: jax.Array) -> Perturbation:
+        return draw_worlds(keys, s, robust, nom, cpg.control_dt, steps)
+
     def evaluate(params: Any, key: Any = None) -> EvalResult:
+        """Drawn worlds and given ones share one compiled evaluation (`run`)."""
         if key is None:
             raise ValueError("sim.robust.enabled: the evaluation needs a key (or perturbations)")
-        n_real = jax.tree.leaves(params)[0].shape[0]
         if isinstance(key, Perturbation):
-            pert = key
-        else:
-            keys = jnp.broadcast_to(key, (n_real, 2)) if key.ndim == 1 else key
-            pert = draw_worlds(keys, s, robust, nom, cpg.control_dt, steps)
+            return run(params, key)
+        n_real = jax.tree.leaves(params)[0].shape[0]
+        key = jnp.asarray(key)
+        return run(params, draw(jnp.broadcast_to(key, (n_real, 2)) if key.ndim == 1 else key))
+
+    @jax.jit
+    def run(params: Any, pert: Perturbation) -> EvalResult:
+        n_real = jax.tree.leaves(params)[0].shape[0]
         pad = -n_real % n_devices
         if pad:  # repeat the last individual; its copies are dropped below
             params, pert = jax.tree.map(
