@@ -398,14 +398,16 @@ def bench_mjx(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
     ev = make_evaluator(sc, cfg.sim, gp=cfg.gp)
     result: dict[str, Any] = {}
+    # sim.robust: k drawn worlds per individual and stage (the same key every call)
+    key = (jax.random.PRNGKey(cfg.seed),) if cfg.sim.robust.enabled else ()
 
     def run():
-        result["r"] = ev(programs)
+        result["r"] = ev(programs, *key)
         return result["r"]
 
     t = timed(run, cfg.repeats)
     m = build_model(cfg.sim)
-    worlds = cfg.population * sc.n_stages
+    worlds = cfg.population * sc.n_stages * cfg.sim.robust.k
     t.update(
         worlds=worlds,
         physics_steps_per_s=worlds * round(horizon / m.opt.timestep) / t["median_s"],

@@ -261,35 +261,47 @@ def draw(
     key: jax.Array, cfg: RobustConfig, nom: Nominal, control_dt: float, steps: int
 ) -> Perturbation:
     """One world's conditions from `key` (uint32[2]); `steps` control periods per stage."""
-    ks = iter(jax.random.split(key, 16))
+    key_u, key_period = jax.random.split(key)
+    sizes = (1, nom.nbody, 1, nom.nu, nom.nv, nom.nv, nom.nv, 1, 12, 1, 1, 1)
+    # one draw for all, sliced in a fixed order: a few random-bit calls compile fast
+    flat = jax.random.uniform(key_u, (sum(sizes),), jnp.float32)
+    parts = iter(jnp.split(flat, np.cumsum(sizes)[:-1]))
 
     def u(r: Range | None, shape: tuple[int, ...] = ()) -> jax.Array:
         lo, hi = r if r is not None else (0.0, 0.0)
-        return jax.random.uniform(next(ks), shape, jnp.float32, lo, hi)
+        return (lo + (hi - lo) * next(parts)).reshape(shape)
 
     def scale(r: Range, n: int, mask: np.ndarray | None = None) -> jax.Array:
         s = u(r, (n,))
         return s if mask is None else jnp.where(mask, s, 1.0)
 
+    friction = u(cfg.friction)  # in `sizes` order from here on
+    mass_scale = scale(cfg.mass_scale, nom.nbody)
+    torso_mass = u(cfg.torso_mass)
+    kp_scale = scale(cfg.kp_scale, nom.nu)
+    damping_scale = scale(cfg.damping_scale, nom.nv, nom.hinge_dofs)
+    armature_scale = scale(cfg.armature_scale, nom.nv, nom.hinge_dofs)
+    frictionloss_scale = scale(cfg.frictionloss_scale, nom.nv, nom.hinge_dofs)
+    delay = u(cfg.delay) * jnp.float32(control_dt)
+    pose = u((-cfg.pose_rad, cfg.pose_rad), (2, 6))
     heading = u((0.0, 2 * math.pi))
     speed = u(cfg.push_speed)
     push_step = jnp.floor(u(cfg.push_at) * steps).astype(jnp.int32)
-    friction = u(cfg.friction) if cfg.friction is not None else jnp.float32(jnp.nan)
     return Perturbation(
-        friction=jnp.asarray(friction, jnp.float32),
-        mass_scale=scale(cfg.mass_scale, nom.nbody),
-        torso_mass=u(cfg.torso_mass),
-        kp_scale=scale(cfg.kp_scale, nom.nu),
-        damping_scale=scale(cfg.damping_scale, nom.nv, nom.hinge_dofs),
-        armature_scale=scale(cfg.armature_scale, nom.nv, nom.hinge_dofs),
-        frictionloss_scale=scale(cfg.frictionloss_scale, nom.nv, nom.hinge_dofs),
-        delay=u(cfg.delay) * jnp.float32(control_dt),
+        friction=friction if cfg.friction is not None else jnp.float32(jnp.nan),
+        mass_scale=mass_scale,
+        torso_mass=torso_mass,
+        kp_scale=kp_scale,
+        damping_scale=damping_scale,
+        armature_scale=armature_scale,
+        frictionloss_scale=frictionloss_scale,
+        delay=delay,
         jitter=jnp.float32(cfg.jitter_s),
         noise=jnp.asarray([cfg.accel_noise, cfg.gyro_noise], jnp.float32),
-        pose=u((-cfg.pose_rad, cfg.pose_rad), (2, 6)),
+        pose=pose,
         push=speed * jnp.stack([jnp.cos(heading), jnp.sin(heading)]),
         push_step=jnp.where(speed > 0, push_step, -1),
-        key=next(ks),
+        key=key_period,
     )
 
 
