@@ -190,6 +190,12 @@ def commanded(z: jax.Array, k: jax.Array, cfg: CPGConfig) -> jax.Array:
     return q0 + ramp(k, cfg) * (leg_targets(z) - q0)
 
 
+def out_of_range(q: jax.Array, leg_range: jax.Array) -> jax.Array:
+    """bool[..., 2, 6]: which commanded joints q f32[..., 2, 6] are non-finite or outside their
+    range (leg_range f32[2, 6, 2]): the "impossible joint position" of v_nan."""
+    return (q < leg_range[..., 0]) | (q > leg_range[..., 1]) | ~jnp.isfinite(q)
+
+
 def controller_step(
     rhs: RightHandSide,
     params: Any,
@@ -215,6 +221,6 @@ def controller_step(
     z_next = jnp.where(finite, z_new, z)
     q = commanded(z_new, k + 1, cfg)
     lo, hi = leg_range[..., 0], leg_range[..., 1]
-    outside = jnp.any((q < lo) | (q > hi))
+    outside = jnp.any(out_of_range(q, leg_range))
     q_safe = jnp.clip(jnp.where(jnp.isfinite(q), q, commanded(z, k, cfg)), lo, hi)
     return z_next, q_safe, jnp.logical_or(~finite, outside)

@@ -21,6 +21,7 @@ from mjxgp.sim.cpg import (
     commanded,
     controller_step,
     initial_z,
+    out_of_range,
     program_inputs,
 )
 from mjxgp.sim.model import robot_index
@@ -73,7 +74,7 @@ def program_feasibility(
         zdot = rhs(params, program_inputs(z, k, sensors, cpg))
         z_new = z + cpg.control_dt * zdot
         q = commanded(z_new, k + 1, cpg)
-        outside = (q < leg_range[..., 0]) | (q > leg_range[..., 1]) | ~jnp.isfinite(q)  # [2, 6]
+        outside = out_of_range(q, leg_range)  # [2, 6]
         z_next = jnp.where(jnp.isfinite(z_new), z_new, z)
         return z_next, (jnp.any(outside, axis=0), ~jnp.all(jnp.isfinite(z_new), axis=0))
 
