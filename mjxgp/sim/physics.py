@@ -1,7 +1,7 @@
 """Shared by the MJX rollout and the MuJoCo C reference: model options, start state, falls.
 
 MJX settings are set here and in the model file; each is documented where it is set and is
-checked against MuJoCo C at accurate settings (tests/test_sim_reference.py, BENCHMARKS.md).
+checked against MuJoCo C at accurate settings (tests/test_sim_rollout.py, BENCHMARKS.md).
 """
 
 from __future__ import annotations

@@ -8,8 +8,9 @@ Every terrain is flat across (no dependence on y). The slopes follow the paper: 
 h(x) = (H/2)(1 - cos(pi (x - x0) / L)) fits all three numbers exactly: its steepest slope is
 pi H / (2 L) = 0.1728 = 9.80 degrees.
 
-MJX meets a heightfield against the feet at several times the cost of a plane (measured in
-../shared/reference/mjx-notes.md). Because h is smooth and the contact spheres are small, each
+MJX meets a heightfield against the feet at several times the cost of a plane (on a 12-joint
+probe biped, MJX on CPU: 1.8k steps/s with box feet on a heightfield, 10.9k with corner spheres,
+31k on a plane). Because h is smooth and the contact spheres are small, each
 foot sphere instead gets its own plane, placed at every physics step tangent to h under the
 sphere. For a curvature radius >= 0.9 m (the slopes' tightest) and 5 mm spheres the contact
 point is off by under 0.02 mm, so this is the heightfield's contact at a plane's price.
