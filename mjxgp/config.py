@@ -29,7 +29,7 @@ import jax
 
 from mjxgp import archive
 from mjxgp.gp import GPConfig
-from mjxgp.sim import Scenario, SimConfig
+from mjxgp.sim import SCENARIOS, Scenario, SimConfig
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent.parent / "experiments"
 CONTROLLERS = (1, 2)  # 1: open loop, 2: with the sensor terminals (paper, section 3.1)
@@ -413,12 +413,25 @@ def experiment_path(exp: str) -> Path:
 
 
 def load_experiment(exp: str) -> dict[str, Any]:
-    """Flat dotted settings of an experiment file."""
+    """Flat dotted settings of an experiment file. Its ``scenario`` is a table of settings or
+    the name of one of :data:`mjxgp.sim.SCENARIOS` (the paper's experiments)."""
     path = experiment_path(exp)
     try:
         tree = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"exp: {path}: {e}") from e
+    preset = tree.pop("scenario", None)
+    if isinstance(preset, str):  # a scenario of mjxgp.sim.SCENARIOS: the one definition
+        if preset not in SCENARIOS:
+            raise ConfigError(
+                f"exp: {path}: scenario: unknown {preset!r}; choices: {', '.join(SCENARIOS)}"
+            )
+        preset = {
+            f.name: list(v) if isinstance(v := getattr(SCENARIOS[preset], f.name), tuple) else v
+            for f in dataclasses.fields(Scenario)
+        }
+    if preset is not None:
+        tree["scenario"] = preset
     flat = flatten(tree)
     flat.pop("exp", None)  # the name is the file's
     return flat

@@ -47,6 +47,23 @@ def test_paper_experiments(exp, runs, terrains, duration, c_fall, max_fwd) -> No
     assert cfg.gp.tournament_size == 10 and cfg.n_seeds == 10
 
 
+@pytest.mark.parametrize("exp", ["flat", "slope_up", "slope_down", "updown"])
+def test_paper_experiments_use_the_one_scenario_definition(exp: str) -> None:
+    from mjxgp.sim import SCENARIOS
+
+    assert C.load_config([f"exp={exp}"]).scenario == SCENARIOS[exp]
+    # a command-line setting still overrides one field of the named scenario
+    cfg = C.load_config([f"exp={exp}", "scenario.c_fall=0.5"])
+    assert cfg.scenario.c_fall == 0.5 and cfg.scenario.terrains == SCENARIOS[exp].terrains
+
+
+def test_unknown_scenario_name_in_an_experiment_file(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('scenario = "flatt"\nruns = 1\n')
+    with pytest.raises(ConfigError, match=r"scenario: unknown 'flatt'; choices: flat"):
+        C.load_config([f"exp={bad}"])
+
+
 def test_smoke_experiment_is_tiny() -> None:
     cfg = C.load_config(["exp=smoke"])
     assert 8 <= cfg.population <= 16 and cfg.runs == 2 and cfg.controllers == (1, 2)
