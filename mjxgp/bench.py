@@ -45,7 +45,7 @@ from mjxgp.sim.model import MODEL_PATH, robot_index
 from mjxgp.sim.openloop import open_loop_controls
 from mjxgp.sim.physics import build_model, fallen, initial_data
 from mjxgp.sim.randomise import TRANSFER_STREAM, RobustConfig, draw_worlds, nominal
-from mjxgp.sim.reference import simulate_stage
+from mjxgp.sim.reference import ACCURATE, simulate_stage
 from mjxgp.sim.rollout import lowered_rhs
 from mjxgp.sim.terrain import terrain_id
 
@@ -77,7 +77,7 @@ class BenchConfig:
     physics_worlds: tuple[int, ...] = (64,)
     physics_steps: int = 300
     # fidelity: the MuJoCo C settings `sim` is checked against (a fine step, a converged solver)
-    reference: SimConfig = SimConfig(timestep=0.001, iterations=100, ls_iterations=50)
+    reference: SimConfig = ACCURATE
     # instead of the seeds and random individuals: a run folder (the population of its newest
     # checkpoint) or a run's best.jsonl (every generation's best); first run, controller 1
     population_from: str = ""

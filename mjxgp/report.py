@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,30 +23,12 @@ import numpy as np
 from mjxgp import fsio
 from mjxgp.analysis import checks, figures, plausibility, replay
 from mjxgp.analysis import video as vid
-from mjxgp.analysis.replay import Replay
+from mjxgp.analysis.replay import Replay, RunReplay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_config, load_run, seed_solutions
 from mjxgp.config import ConfigError, coerce
-from mjxgp.sim import SCENARIOS
+from mjxgp.sim import SCENARIOS, Scenario
+from mjxgp.sim.reference import ACCURATE
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
-
-
-def best_of(solutions: Sequence[Solution], fitness: np.ndarray, controller: int) -> int | None:
-    """Index of the fittest solution of ``controller`` (by ``fitness`` f[N]), None if none."""
-    idx = [i for i, s in enumerate(solutions) if s.controller == controller]
-    return max(idx, key=lambda i: fitness[i]) if idx else None
-
-
-def _traj(rp: Replay, i: int, title: str) -> figures.Figure:
-    s = rp.scenario.n_stages
-    return figures.trajectory_figure(
-        title,
-        rp.scenario.terrains,
-        [rp.com[i, k] for k in range(s)],
-        [rp.feet[i, k] for k in range(s)],
-        [rp.feet_yaw[i, k] for k in range(s)],
-        [rp.touch[i, k] for k in range(s)],
-        [rp.active[i, k] for k in range(s)],
-    )
 
 
 def video_jobs(
@@ -91,67 +73,38 @@ def video_section(jobs: Sequence[tuple[str, vid.VideoJob]], out: Path) -> list[s
     return md
 
 
-def build_report(
-    folder: str | Path,
-    checkpoint: int | None = None,
-    replay_s: float | None = None,
-    out: str | Path | None = None,
-    reference: bool = True,
-    video: bool = True,
-) -> Path:
-    """Replay the run's best individuals and write report.md and its figures; returns its path."""
-    t0 = time.perf_counter()
+Say = Callable[[str], None]
 
-    def say(msg: str) -> None:  # progress: replays of long stages take minutes on a CPU
-        print(f"[report {time.perf_counter() - t0:4.0f} s] {msg}", flush=True)
 
-    run: Run = load_run(folder, checkpoint)
+def header_section(run: Run, folder: Path, scenario: Scenario) -> list[str]:
+    """Title, what was run and how it is replayed, and the best individuals' programs."""
     cfg = run.cfg
-    out = Path(out) if out is not None else Path(folder) / "report"
-    out.mkdir(parents=True, exist_ok=True)
-    scenario = replay.with_duration(cfg.scenario, replay_s)
-    sols = list(run.solutions)
-    seeds = list(seed_solutions(cfg))
-    md: list[str] = [f"# Report: {cfg.exp} ({Path(folder).name})", ""]
-    md += [
+    sc = cfg.scenario
+    return [
+        f"# Report: {cfg.exp} ({folder.name})",
+        "",
         f"Run folder `{folder}`, generation {run.generation} of {cfg.generations}; "
         f"{cfg.runs} run(s) x controllers {list(cfg.controllers)}, population {cfg.population}.",
-        f"Scenario: terrains {list(cfg.scenario.terrains)}, {cfg.scenario.duration_s:g} s per "
-        f"stage, max_forward_m {cfg.scenario.max_forward_m}, c_fall {cfg.scenario.c_fall}.",
+        f"Scenario: terrains {list(sc.terrains)}, {sc.duration_s:g} s per stage, max_forward_m "
+        f"{sc.max_forward_m}, c_fall {sc.c_fall}.",
         f"Replays: {scenario.duration_s:g} s per stage"
-        + (" (shortened by replay_s)" if scenario != cfg.scenario else "")
+        + (" (shortened by replay_s)" if scenario != sc else "")
         + "; forward = +x, lateral = +y (left), metres (the paper's Delta_z and Delta_x).",
         "",
         "## Best individuals",
         "",
-        best_table(tuple(sols)),
+        best_table(run.solutions),
     ]
 
-    # --- one batched call: the best of every (run, controller), the seeds, and the
-    # controller-2 solutions again with their sensor inputs off (the disabled-feedback test)
-    everyone = sols + seeds
-    c2 = [i for i, s in enumerate(sols) if s.controller == 2]
-    flags = [True] * len(everyone) + [False] * len(c2)
-    # the training's batch layout, so the best individuals' replays repeat their stored values
-    layout = replay.training_slots(sols, len(flags) - len(sols), cfg)
-    say(
-        f"generation {run.generation}: replaying {len(flags)} individuals on "
-        f"{list(scenario.terrains)} ({scenario.duration_s:g} s) in MJX"
-    )
-    both = replay.replay_solutions(
-        everyone + [sols[i] for i in c2], scenario, cfg.sim, cfg.gp, feedback=flags, layout=layout
-    )
-    normal = replay.take(both, range(len(everyone)))
-    no_fb = None
-    if c2:
-        no_fb = replay.expand(replay.take(both, range(len(everyone), len(flags))), c2, len(sols))
-    n = len(sols)
-    top = max(range(n), key=lambda i: normal.fitness[i])
-    stored = np.array([s.fitness for s in sols])
-    md += ["## Replay in MJX", ""]
-    if scenario == cfg.scenario:
-        err = float(np.max(np.abs(normal.fitness[:n] - stored)))
-        how = "in the training's batch layout" if layout else "(training layout unknown)"
+
+def mjx_replay_section(run: Run, rr: RunReplay) -> list[str]:
+    """How closely the replay repeats the stored fitnesses, and every displacement."""
+    rp, n = rr.replay, rr.n_best
+    md = ["## Replay in MJX", ""]
+    if rp.scenario == run.cfg.scenario:
+        stored = np.array([s.fitness for s in rr.solutions[:n]])
+        err = float(np.max(np.abs(rp.fitness[:n] - stored)))
+        how = "in the training's batch layout" if rr.layout_known else "(training layout unknown)"
         trained_on = (run.metrics[-1] if run.metrics else {}).get("device", "an unrecorded device")
         here = jax.local_devices()[0].device_kind
         md.append(
@@ -166,13 +119,17 @@ def build_report(
         )
     else:
         md.append("Replay duration differs from the run's: stored fitnesses are not comparable.")
-    md += ["", checks.displacement_rows(everyone, normal), ""]
+    return md + ["", checks.displacement_rows(rr.solutions, rp), ""]
 
+
+def figures_section(run: Run, rr: RunReplay, out: Path) -> list[str]:
+    """Figs. 3 / 7 (displacements), 4 (fitness per generation), 5 / 8 / 9 (CoM over feet)."""
+    cfg, rp = run.cfg, rr.replay
     fig = figures.displacement_figure(
-        f"{cfg.exp}", scenario.terrains, everyone, normal.forward, normal.lateral, top, normal.fell
+        cfg.exp, rp.scenario.terrains, rr.solutions, rp.forward, rp.lateral, rr.top, rp.fell
     )
     figures.save(fig, out / "displacement.png")
-    md += [
+    md = [
         "## Figures",
         "",
         "Displacements of the seeds and of the best of each run (Fig. 3 / 7):",
@@ -189,24 +146,32 @@ def build_report(
     else:
         md += ["No metrics.jsonl: no fitness-per-generation figure.", ""]
     for c in cfg.controllers:
-        i = best_of(sols, normal.fitness, c)
+        i = rr.best(c)
         if i is None:
             continue
         name = f"trajectory_c{c}.png"
-        figures.save(_traj(normal, i, f"{sols[i].label} (MJX)"), out / name)
+        label = rr.solutions[i].label
+        figures.save(figures.replay_trajectory_figure(rp, i, f"{label} (MJX)"), out / name)
         md += [
             f"CoM (red) over the footprints at touch-down (blue) of the best controller {c}, "
-            f"{sols[i].label} (Fig. 5 / 8 / 9):",
+            f"{label} (Fig. 5 / 8 / 9):",
             "",
             f"![trajectory c{c}]({name})",
             "",
         ]
+    return md
 
-    # --- Table 2: disabled feedback and full slope
+
+def table2_section(
+    run: Run, rr: RunReplay, out: Path, replay_s: float | None, say: Say
+) -> tuple[list[str], Replay]:
+    """Table 2 (disabled feedback, full slope) and Fig. 10; also returns the full-slope replay."""
+    cfg, sols = run.cfg, run.solutions
     full_sc = replay.with_duration(SCENARIOS["full_sine"], replay_s)
     say(f"replaying {len(sols)} best individuals on the full slope ({full_sc.duration_s:g} s)")
     full = replay.replay_solutions(sols, full_sc, cfg.sim, cfg.gp)
-    md += [
+    normal = replay.take(rr.replay, range(rr.n_best))
+    md = [
         "## Table 2",
         "",
         f"Per stage forward / lateral displacement (m) or fall. Disabled feedback: controller-2 "
@@ -214,11 +179,11 @@ def build_report(
         f"{checks.COMPLETE_RULE}. Full slope: scenario full_sine ({full_sc.duration_s:g} s); "
         f"yes = {checks.FULL_PATH_RULE}.",
         "",
-        checks.table2(sols, scenario, normal, no_fb, full),
+        checks.table2(sols, normal.scenario, normal, rr.no_feedback, full),
         "",
     ]
-    f2 = best_of(sols, normal.fitness, 2 if 2 in cfg.controllers else cfg.controllers[0])
-    fig = _traj(full, f2, f"{sols[f2].label} on the full slope (MJX)")
+    f2 = rr.best(2 if 2 in cfg.controllers else cfg.controllers[0])
+    fig = figures.replay_trajectory_figure(full, f2, f"{sols[f2].label} on the full slope (MJX)")
     figures.save(fig, out / "full_slope.png")
     md += [
         f"Full-slope trajectory of {sols[f2].label} (Fig. 10):",
@@ -226,10 +191,13 @@ def build_report(
         "![full slope](full_slope.png)",
         "",
     ]
+    return md, full
 
-    clips = video_jobs(sols, normal, full, out / "video", 1.0 / cfg.sim.cpg.control_dt)
-    # --- slope specialists: converse slope, lower slopes (section 4.2)
-    md += ["## Converse and lower slopes", ""]
+
+def slope_tests_section(run: Run, replay_s: float | None, say: Say) -> list[str]:
+    """Section 4.2's generalisation tests of slope specialists: converse and lower slopes."""
+    cfg, sols = run.cfg, run.solutions
+    md = ["## Converse and lower slopes", ""]
     tests = (
         (
             "converse slope",
@@ -259,80 +227,116 @@ def build_report(
             checks.displacement_rows(sols, rp),
             "",
         ]
+    return md
 
-    # --- flat ground: comparison with the best seed (the paper's 360% / 43%)
-    if cfg.scenario.terrains == ("flat",):
-        seed_idx = range(n, len(everyone))
-        bs = max(seed_idx, key=lambda i: normal.fitness[i])
-        fwd, lat = checks.improvement_over_seed(
-            normal.forward[top, 0],
-            normal.lateral[top, 0],
-            normal.forward[bs, 0],
-            normal.lateral[bs, 0],
-        )
-        md += [
-            "## Best solution vs best seed (flat ground)",
-            "",
-            f"Best solution {sols[top].label}: forward {normal.forward[top, 0]:+.3f} m, lateral "
-            f"{normal.lateral[top, 0]:+.3f} m. Best seed {everyone[bs].label}: forward "
-            f"{normal.forward[bs, 0]:+.3f} m, lateral {normal.lateral[bs, 0]:+.3f} m.",
-            f"Improvement: forward {fwd:+.0f}%, lateral drift {lat:+.0f}% (paper: 360% and 43%).",
-            "",
-        ]
 
-    # --- MuJoCo C reference
-    md += ["## MJX vs MuJoCo C", ""]
-    plaus = plausibility.table_head(["solution", "stage", "engine"])
-    for c in cfg.controllers:
-        i = best_of(sols, normal.fitness, c)
-        for k, t in enumerate(scenario.terrains if i is not None else ()):
-            cells = plausibility.row(normal.plausibility, (i, k))
-            plaus.append(f"| {sols[i].label} | {t} | MJX | " + " | ".join(cells) + " |")
-    if reference:
-        head = "solution | stage | MJX fwd / lat (m) | C fwd / lat (m) | d fwd | d lat | same fall"
-        rows = [f"| {head} |", "|---|---|---|---|---|---|---|"]
-        for c in cfg.controllers:
-            i = best_of(sols, normal.fitness, c)
-            if i is None:
-                continue
-            say(f"replaying {sols[i].label} in MuJoCo C")
-            ref = replay.replay_reference(sols[i].programs, scenario, cfg.sim, cfg.gp)
-            ag = replay.agreement(normal, i, ref)
-            for k, t in enumerate(scenario.terrains):
-                cells = plausibility.row(ref.plausibility, (k,))
-                plaus.append(f"| {sols[i].label} | {t} | MuJoCo C | " + " | ".join(cells) + " |")
-                mjx_cell = checks.cell(
-                    normal.forward[i, k], normal.lateral[i, k], normal.fell[i, k]
-                )
-                rows.append(
-                    f"| {sols[i].label} | {t} | {mjx_cell} | "
-                    f"{checks.cell(ref.forward[k], ref.lateral[k], ref.fell[k])} | "
-                    f"{ag['d_forward'][k]:+.4f} | {ag['d_lateral'][k]:+.4f} | "
-                    f"{checks.yes_no(bool(ag['same_fall'][k]))} |"
-                )
-            if i == top:
-                name = "trajectory_reference.png"
-                fig = figures.trajectory_figure(
-                    f"{sols[i].label} (MuJoCo C)",
-                    scenario.terrains,
-                    ref.com,
-                    ref.feet,
-                    [None] * scenario.n_stages,
-                    ref.touch,
-                    ref.active,
-                )
-                figures.save(fig, out / name)
-        md += rows + [
-            "",
-            "Best solution in MuJoCo C (feet drawn unrotated: StageResult has no foot yaw):",
-            "",
-            "![reference](trajectory_reference.png)",
-            "",
-        ]
-    else:
-        md.append("Skipped (reference=false).")
-    md += [
+def seed_comparison_section(run: Run, rr: RunReplay) -> list[str]:
+    """Flat ground only: the best solution against the best seed (the paper's 360% / 43%)."""
+    if run.cfg.scenario.terrains != ("flat",):
+        return []
+    rp, top = rr.replay, rr.top
+    bs = max(range(rr.n_best, len(rr.solutions)), key=lambda i: rp.fitness[i])
+    fwd, lat = checks.improvement_over_seed(
+        rp.forward[top, 0], rp.lateral[top, 0], rp.forward[bs, 0], rp.lateral[bs, 0]
+    )
+    return [
+        "## Best solution vs best seed (flat ground)",
         "",
+        f"Best solution {rr.solutions[top].label}: forward {rp.forward[top, 0]:+.3f} m, lateral "
+        f"{rp.lateral[top, 0]:+.3f} m. Best seed {rr.solutions[bs].label}: forward "
+        f"{rp.forward[bs, 0]:+.3f} m, lateral {rp.lateral[bs, 0]:+.3f} m.",
+        f"Improvement: forward {fwd:+.0f}%, lateral drift {lat:+.0f}% (paper: 360% and 43%).",
+        "",
+    ]
+
+
+def _plausibility_rows(
+    label: str, terrains: Sequence[str], engine: str, fig: dict[str, np.ndarray], i: int | None
+) -> list[str]:
+    """Rows of one solution, one per stage; ``i``: its index in an MJX replay (figures f[N, S]),
+    None for a MuJoCo C replay (figures f[S])."""
+    return [
+        f"| {label} | {t} | {engine} | "
+        + " | ".join(plausibility.row(fig, (k,) if i is None else (i, k)))
+        + " |"
+        for k, t in enumerate(terrains)
+    ]
+
+
+def mjx_plausibility_rows(run: Run, rr: RunReplay) -> list[str]:
+    """Plausibility rows of the best of each controller in the MJX replay."""
+    rows = []
+    for c in run.cfg.controllers:
+        i = rr.best(c)
+        if i is not None:
+            fig = rr.replay.plausibility
+            rows += _plausibility_rows(
+                rr.solutions[i].label, rr.replay.scenario.terrains, "MJX", fig, i
+            )
+    return rows
+
+
+def reference_section(run: Run, rr: RunReplay, out: Path, say: Say) -> tuple[list[str], list[str]]:
+    """The best of each controller in MuJoCo C, at the run's settings and at the accurate ones
+    (:data:`mjxgp.sim.reference.ACCURATE`), against MJX; returns (markdown, the plausibility
+    table's rows of both MuJoCo C replays)."""
+    cfg, rp = run.cfg, rr.replay
+    terrains = rp.scenario.terrains
+    acc = ACCURATE
+    plaus: list[str] = []
+    rows = [
+        "| solution | stage | MJX fwd / lat (m) | C fwd / lat (m) | C accurate fwd / lat (m) "
+        "| MJX - C fwd / lat | MJX - C accurate fwd / lat | same fall (C, C accurate) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for c in cfg.controllers:
+        i = rr.best(c)
+        if i is None:
+            continue
+        label, programs = rr.solutions[i].label, rr.solutions[i].programs
+        say(f"replaying {label} in MuJoCo C (run's settings, then accurate)")
+        ref = replay.replay_reference(programs, rp.scenario, cfg.sim, cfg.gp)
+        exact = replay.replay_reference(programs, rp.scenario, acc, cfg.gp)
+        plaus += _plausibility_rows(label, terrains, "MuJoCo C", ref.plausibility, None)
+        plaus += _plausibility_rows(label, terrains, "MuJoCo C accurate", exact.plausibility, None)
+        ag, ag_exact = replay.agreement(rp, i, ref), replay.agreement(rp, i, exact)
+        for k, t in enumerate(terrains):
+            cells = [
+                checks.cell(rp.forward[i, k], rp.lateral[i, k], rp.fell[i, k]),
+                checks.cell(ref.forward[k], ref.lateral[k], ref.fell[k]),
+                checks.cell(exact.forward[k], exact.lateral[k], exact.fell[k]),
+                f"{ag['d_forward'][k]:+.3f} / {ag['d_lateral'][k]:+.3f}",
+                f"{ag_exact['d_forward'][k]:+.3f} / {ag_exact['d_lateral'][k]:+.3f}",
+                f"{checks.yes_no(bool(ag['same_fall'][k]))}, "
+                f"{checks.yes_no(bool(ag_exact['same_fall'][k]))}",
+            ]
+            rows.append(f"| {label} | {t} | " + " | ".join(cells) + " |")
+        if i == rr.top:
+            no_yaw = [None] * len(terrains)
+            fig = figures.trajectory_figure(
+                f"{label} (MuJoCo C)", terrains, ref.com, ref.feet, no_yaw, ref.touch, ref.active
+            )
+            figures.save(fig, out / "trajectory_reference.png")
+    md = [
+        "## MJX vs MuJoCo C",
+        "",
+        f"MuJoCo C at the run's physics settings, and accurate: a {acc.timestep * 1e3:g} ms step "
+        f"with {acc.iterations} solver and {acc.ls_iterations} line-search iterations, the "
+        "settings every fast setting is checked against. A result holds only if it holds there.",
+        "",
+        *rows,
+        "",
+        "Best solution in MuJoCo C (feet drawn unrotated: StageResult has no foot yaw):",
+        "",
+        "![reference](trajectory_reference.png)",
+        "",
+    ]
+    return md, plaus
+
+
+def plausibility_section(rows: Sequence[str]) -> list[str]:
+    """Could a DARwIn-OP walk the best solutions? One row per (solution, stage, engine)."""
+    return [
         "## Plausibility",
         "",
         "Could a DARwIn-OP walk the best solutions? Over each stage until a fall: the minimum "
@@ -342,20 +346,66 @@ def build_report(
         "and of leg-joint steps at the MX-28's 12.26 rad/s no-load speed, and the peak joint "
         "speed.",
         "",
-        *plaus,
-        "",
-        "## Video",
+        *plausibility.table_head(["solution", "stage", "engine"]),
+        *rows,
         "",
     ]
+
+
+def build_report(
+    folder: str | Path,
+    checkpoint: int | None = None,
+    replay_s: float | None = None,
+    out: str | Path | None = None,
+    reference: bool = True,
+    video: bool = True,
+) -> Path:
+    """Replay the run's best individuals and write report.md and its figures; returns its path.
+
+    Each section is one function above; MJX replays stack every individual into one call."""
+    t0 = time.perf_counter()
+
+    def say(msg: str) -> None:  # progress: replays of long stages take minutes on a CPU
+        print(f"[report {time.perf_counter() - t0:4.0f} s] {msg}", flush=True)
+
+    folder = Path(folder)
+    run: Run = load_run(folder, checkpoint)
+    cfg = run.cfg
+    out = Path(out) if out is not None else folder / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = replay.with_duration(cfg.scenario, replay_s)
+    seeds = seed_solutions(cfg)
+    n = len(run.solutions) + len(seeds) + sum(s.controller == 2 for s in run.solutions)
+    say(
+        f"generation {run.generation}: replaying {n} individuals on "
+        f"{list(scenario.terrains)} ({scenario.duration_s:g} s) in MJX"
+    )
+    rr = replay.replay_run(run.solutions, seeds, scenario, cfg)
+    md = header_section(run, folder, scenario)
+    md += mjx_replay_section(run, rr)
+    md += figures_section(run, rr, out)
+    table2, full = table2_section(run, rr, out, replay_s, say)
+    md += table2
+    md += slope_tests_section(run, replay_s, say)
+    md += seed_comparison_section(run, rr)
+    plaus = mjx_plausibility_rows(run, rr)
+    if reference:
+        ref_md, ref_rows = reference_section(run, rr, out, say)
+        md += ref_md
+        plaus += ref_rows
+    else:
+        md += ["## MJX vs MuJoCo C", "", "Skipped (reference=false).", ""]
+    md += plausibility_section(plaus)
+    md += ["## Video", ""]
     if video:
+        clips = video_jobs(
+            run.solutions, rr.replay, full, out / "video", 1.0 / cfg.sim.cpg.control_dt
+        )
         say(f"rendering {len(clips)} videos")
         md += video_section(clips, out)
     else:
         md.append("Skipped (video=false).")
-    md += [
-        "",
-        f"Report built in {time.perf_counter() - t0:.0f} s.",
-    ]
+    md += ["", f"Report built in {time.perf_counter() - t0:.0f} s."]
     path = out / "report.md"
     fsio.atomic_write_text(path, "\n".join(md) + "\n")
     return path

@@ -42,10 +42,17 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
         "## Video",
     ):
         assert heading in md
-    # the best of each controller, in MJX and in MuJoCo C, with a foot separation figure
+    # the best of each controller, in MJX and in MuJoCo C at the run's and at the accurate
+    # settings, with a foot separation figure
     plaus = md.split("## Plausibility")[1].split("## Video")[0]
     rows = [r for r in plaus.splitlines() if r.startswith("| run")]
-    assert len(rows) == 4 and sum("| MuJoCo C |" in r for r in rows) == 2
+    engines = [r.split("|")[3].strip() for r in rows]
+    assert sorted(engines) == ["MJX"] * 2 + ["MuJoCo C"] * 2 + ["MuJoCo C accurate"] * 2
+    versus = md.split("## MJX vs MuJoCo C")[1].split("## Plausibility")[0]
+    assert (
+        "1 ms step" in versus
+        and len([r for r in versus.splitlines() if r.startswith("| run")]) == 2
+    )
     assert all(r.split("|")[4].strip() not in ("", "n/a") for r in rows)
     assert "| run0 c2 |" in md and "disabled feedback" in md and "full slope" in md
     assert "Largest |replayed - stored fitness|" in md

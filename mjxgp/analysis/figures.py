@@ -105,6 +105,21 @@ def trajectory_figure(
     return fig
 
 
+def replay_trajectory_figure(rp: Any, i: int, title: str) -> Figure:
+    """:func:`trajectory_figure` of individual ``i`` of an MJX replay (analysis.replay.Replay),
+    every stage."""
+    s = range(rp.scenario.n_stages)
+    return trajectory_figure(
+        title,
+        rp.scenario.terrains,
+        [rp.com[i, k] for k in s],
+        [rp.feet[i, k] for k in s],
+        [rp.feet_yaw[i, k] for k in s],
+        [rp.touch[i, k] for k in s],
+        [rp.active[i, k] for k in s],
+    )
+
+
 def displacement_figure(
     title: str,
     stage_names: Sequence[str],

@@ -209,6 +209,52 @@ def replay_solutions(
     return replay_mjx(progs, scenario, sim, gp_cfg, feedback=feedback, layout=layout)
 
 
+@dataclasses.dataclass(frozen=True)
+class RunReplay:
+    """A run's best individuals and the seeds, replayed in one batched MJX call.
+
+    solutions: the best of each (run, controller), then the seeds (``n_best`` of the former).
+    replay: all of them with their sensors on, in that order (N = len(solutions)).
+    no_feedback: the controller-2 best individuals again with every sensor input 0 (the
+        disabled-feedback test), laid out over the ``n_best`` best (others NaN / False);
+        None without controller 2.
+    layout_known: whether the replay used the training's batch layout (so the best
+        individuals' replays repeat their stored fitness).
+    top: index of the fittest best individual (by its replayed fitness).
+    """
+
+    solutions: tuple[Solution, ...]
+    n_best: int
+    replay: Replay
+    no_feedback: Replay | None
+    layout_known: bool
+    top: int
+
+    def best(self, controller: int) -> int | None:
+        """Index of the fittest best individual of ``controller`` (replayed fitness), or None."""
+        idx = [i for i in range(self.n_best) if self.solutions[i].controller == controller]
+        return max(idx, key=lambda i: self.replay.fitness[i]) if idx else None
+
+
+def replay_run(
+    best: Sequence[Solution], seeds: Sequence[Solution], scenario: Scenario, cfg: Any
+) -> RunReplay:
+    """Replay ``best`` (a run's best individuals), the ``seeds`` and the disabled-feedback
+    test of the controller-2 ones on ``scenario`` in one MJX call, in the training's batch
+    layout where it is known. cfg: the run's TrainConfig (sim, gp, batch layout)."""
+    everyone = list(best) + list(seeds)
+    c2 = [i for i, s in enumerate(best) if s.controller == 2]
+    flags = [True] * len(everyone) + [False] * len(c2)
+    layout = training_slots(best, len(flags) - len(best), cfg)
+    both = replay_solutions(
+        everyone + [best[i] for i in c2], scenario, cfg.sim, cfg.gp, feedback=flags, layout=layout
+    )
+    normal = take(both, range(len(everyone)))
+    no_fb = expand(take(both, range(len(everyone), len(flags))), c2, len(best)) if c2 else None
+    top = max(range(len(best)), key=lambda i: normal.fitness[i])
+    return RunReplay(tuple(everyone), len(best), normal, no_fb, layout is not None, top)
+
+
 @functools.cache
 def _rhs(gp_cfg: GPConfig) -> Any:
     # one object per config, so the reference path's jitted controller compiles once

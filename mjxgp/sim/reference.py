@@ -36,6 +36,10 @@ from mjxgp.sim.randomise import Perturbation, nominal, period_draws, perturb_c_m
 from mjxgp.sim.scenario import Scenario
 from mjxgp.sim.terrain import terrain_id
 
+# The settings physics is checked against: a 1 ms step and a converged solver (100 iterations,
+# 50 line-search steps). A fast setting is adopted only if it keeps a population's results here.
+ACCURATE = SimConfig(timestep=0.001, iterations=100, ls_iterations=50)
+
 
 @dataclasses.dataclass(frozen=True)
 class StageResult:
