@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -119,24 +119,68 @@ class GPConfig:
     documented in mjxgp/gp/README.md.
     """
 
-    length: int = 128  # L: tokens per program; 64 bound evolved programs (issue 10, README)
-    max_depth: int = 25  # table 1; a lone terminal has depth 1
-    stack_size: int | None = None  # None -> min(max_depth + 1, (length + 1) // 2)
-    tournament_size: int = 10  # table 1
-    p_crossover: float = 0.8  # table 1, per offspring
-    p_mutation: float = 0.3  # table 1, per offspring (subtree mutation)
-    init_depth_min: int = 2  # ramped half-and-half depth range (inclusive)
-    init_depth_max: int = 6
-    erc_min: float = -60.0  # eq. 6
-    erc_max: float = 60.0
-    elitism: int = 1  # best individuals copied unchanged (the paper does not say; our choice)
-    p_internal: float = 0.9  # crossover point bias to function nodes (Koza's 90/10)
-    mutation_max_depth: int = 4  # depth of the subtree grown by subtree mutation
-    operator_attempts: int = 8  # point pairs tried before an operator falls back to the parent
-    p_point_mutation: float = 0.0  # per offspring: perturb the ERCs of one program (off = paper)
-    point_mutation_width: float = 1.0  # ERC += uniform(-w, w), then clipped to the ERC range
-    unroll: int = 1  # lax.scan unroll factor of the interpreter
-    dispatch: str = "select"  # "select" (jnp.select) or "switch" (lax.switch) in the interpreter
+    length: int = dataclasses.field(
+        default=128,
+        metadata={"help": "L: tokens per program; 64 bound evolved programs (issue 10)"},
+    )
+    max_depth: int = dataclasses.field(
+        default=25, metadata={"help": "largest tree depth; a lone terminal has depth 1 (table 1)"}
+    )
+    stack_size: int | None = dataclasses.field(
+        default=None,
+        metadata={"help": "interpreter stack slots; none: min(max_depth + 1, (length + 1) // 2)"},
+    )
+    tournament_size: int = dataclasses.field(
+        default=10, metadata={"help": "individuals per selection tournament (table 1)"}
+    )
+    p_crossover: float = dataclasses.field(
+        default=0.8, metadata={"help": "probability of crossover, per offspring (table 1)"}
+    )
+    p_mutation: float = dataclasses.field(
+        default=0.3, metadata={"help": "probability of subtree mutation, per offspring (table 1)"}
+    )
+    init_depth_min: int = dataclasses.field(
+        default=2, metadata={"help": "smallest depth of ramped half-and-half initial trees"}
+    )
+    init_depth_max: int = dataclasses.field(
+        default=6, metadata={"help": "largest depth of ramped half-and-half initial trees"}
+    )
+    erc_min: float = dataclasses.field(
+        default=-60.0, metadata={"help": "smallest ephemeral random constant (eq. 6)"}
+    )
+    erc_max: float = dataclasses.field(
+        default=60.0, metadata={"help": "largest ephemeral random constant (eq. 6)"}
+    )
+    elitism: int = dataclasses.field(
+        default=1, metadata={"help": "best individuals copied unchanged (the paper does not say)"}
+    )
+    p_internal: float = dataclasses.field(
+        default=0.9, metadata={"help": "crossover point bias to function nodes (Koza's 90/10)"}
+    )
+    mutation_max_depth: int = dataclasses.field(
+        default=4, metadata={"help": "depth of the subtree grown by subtree mutation"}
+    )
+    operator_attempts: int = dataclasses.field(
+        default=8,
+        metadata={"help": "point pairs tried before an operator falls back to the parent"},
+    )
+    p_point_mutation: float = dataclasses.field(
+        default=0.0,
+        metadata={
+            "help": "per offspring: perturb the ERCs of one program (0: off, as in the paper)"
+        },
+    )
+    point_mutation_width: float = dataclasses.field(
+        default=1.0,
+        metadata={"help": "point mutation: ERC += uniform(-w, w), then clipped to the ERC range"},
+    )
+    unroll: int = dataclasses.field(
+        default=1, metadata={"help": "lax.scan unroll factor of the interpreter (speed only)"}
+    )
+    dispatch: Literal["select", "switch"] = dataclasses.field(
+        default="select",
+        metadata={"help": "interpreter's opcode dispatch: jnp.select or lax.switch (speed only)"},
+    )
 
     def __post_init__(self) -> None:
         # each message starts with the field's name: mjxgp.config prefixes it with "gp."

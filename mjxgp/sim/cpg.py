@@ -52,15 +52,37 @@ def _whole(x: float) -> int | None:
 class CPGConfig:
     """Controller settings; the paper's where it gives them, ours (documented) otherwise."""
 
-    frequency_hz: float = 1.0  # oscillator frequency (one full cycle = two steps)
-    control_dt: float = 0.02  # s; programs are evaluated and z integrated at this period
-    ramp_s: float = 10.0  # s; paper section 4
-    # initial posture z0 (rad) for (hip roll, hip yaw, hip pitch, knee): a slight crouch
-    posture: tuple[float, float, float, float] = (0.0, 0.0, 0.35, 0.7)
-    # full-scale ranges of the DARwIn-OP's CM-730 IMU, used to normalise the sensor inputs
-    accel_range: float = 4.0 * 9.81  # m/s^2
-    gyro_range: float = 8.727  # rad/s (500 deg/s)
-    touch_threshold: float = 0.05  # N; a foot touches when its touch sensor exceeds this
+    frequency_hz: float = dataclasses.field(
+        default=1.0, metadata={"help": "oscillator frequency, Hz (one full cycle = two steps)"}
+    )
+    control_dt: float = dataclasses.field(
+        default=0.02, metadata={"help": "s; programs are evaluated and z integrated at this period"}
+    )
+    ramp_s: float = dataclasses.field(
+        default=10.0,
+        metadata={"help": "s over which the oscillation amplitude ramps up (paper section 4)"},
+    )
+    posture: tuple[float, float, float, float] = dataclasses.field(
+        default=(0.0, 0.0, 0.35, 0.7),
+        metadata={
+            "help": "initial posture z0, rad: (hip roll, hip yaw, hip pitch, knee), a slight crouch"
+        },
+    )
+    accel_range: float = dataclasses.field(
+        default=4.0 * 9.81,
+        metadata={
+            "help": "m/s^2, full scale of the CM-730 accelerometer (normalises the sensor input)"
+        },
+    )
+    gyro_range: float = dataclasses.field(
+        default=8.727,
+        metadata={
+            "help": "rad/s, full scale of the CM-730 gyro, 500 deg/s (normalises the sensor input)"
+        },
+    )
+    touch_threshold: float = dataclasses.field(
+        default=0.05, metadata={"help": "N; a foot touches when its touch sensor exceeds this"}
+    )
 
     def __post_init__(self) -> None:
         for name in ("frequency_hz", "control_dt", "accel_range", "gyro_range"):

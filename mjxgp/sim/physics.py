@@ -31,17 +31,36 @@ class SimConfig:
     fall the individual's displacement is frozen for the rest of that stage.
     """
 
-    cpg: CPGConfig = CPGConfig()
-    timestep: float | None = None
-    iterations: int | None = None
-    ls_iterations: int | None = None
-    # lax.scan unroll of the physics substeps within a control period (a speed lever: fewer,
-    # larger kernels on a GPU, longer compiles); results are unchanged
-    substep_unroll: int = 1
-    fall_height: float = 0.2  # m; standing crouched the torso origin is at about 0.33 m
-    fall_tilt_deg: float = 50.0
-    # evaluation under randomised conditions (issue 12); off: the paper's single world
-    robust: RobustConfig = RobustConfig()
+    cpg: CPGConfig = dataclasses.field(default=CPGConfig(), metadata={"help": "the CPG controller"})
+    timestep: float | None = dataclasses.field(
+        default=None, metadata={"help": "physics timestep, s; none: the model's (4 ms)"}
+    )
+    iterations: int | None = dataclasses.field(
+        default=None, metadata={"help": "constraint solver iterations; none: the model's (1)"}
+    )
+    ls_iterations: int | None = dataclasses.field(
+        default=None, metadata={"help": "solver line-search iterations; none: the model's (5)"}
+    )
+    substep_unroll: int = dataclasses.field(
+        default=1,
+        metadata={
+            "help": "lax.scan unroll of the physics substeps of a control period (speed only)"
+        },
+    )
+    fall_height: float = dataclasses.field(
+        default=0.2,
+        metadata={
+            "help": "m; a fall: the torso origin below this above the ground (standing: 0.33 m)"
+        },
+    )
+    fall_tilt_deg: float = dataclasses.field(
+        default=50.0,
+        metadata={"help": "a fall: the torso's up axis tilted more than this from vertical"},
+    )
+    robust: RobustConfig = dataclasses.field(
+        default=RobustConfig(),
+        metadata={"help": "randomised worlds (issue 12); off: the paper's single world"},
+    )
 
     def __post_init__(self) -> None:
         dt = self.timestep

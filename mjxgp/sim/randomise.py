@@ -73,7 +73,7 @@ class RobustConfig:
         default=1, metadata={"help": "perturbed worlds per individual and stage"}
     )
     aggregate: Literal["mean", "min", "quantile"] = dataclasses.field(
-        default="mean", metadata={"help": "eq. 8 over the k worlds: mean, min or quantile"}
+        default="mean", metadata={"help": "how eq. 8 of the k worlds is aggregated"}
     )
     quantile: float = dataclasses.field(
         default=0.25, metadata={"help": "with aggregate=quantile: the order statistic's q"}

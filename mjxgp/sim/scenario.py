@@ -9,24 +9,33 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Literal
 
 from mjxgp.sim.terrain import TERRAINS
 
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
-    """Defaults are the paper's flat-ground experiment (N = 1, 30 s, c_fall = 1, c_nan = 10).
+    """Defaults are the paper's flat-ground experiment (N = 1, 30 s, c_fall = 1, c_nan = 10)."""
 
-    terrains: one name per stage, from mjxgp.sim.terrain.TERRAINS.
-    duration_s: simulated seconds of every stage.
-    max_forward_m: a stage ends early once the torso is this far forward (None: no limit).
-    """
-
-    terrains: tuple[str, ...] = ("flat",)
-    duration_s: float = 30.0
-    max_forward_m: float | None = None
-    c_fall: float = 1.0
-    c_nan: float = 10.0
+    # a Literal of the names, so the command line lists them (mjxgp.cli)
+    terrains: tuple[Literal[TERRAINS], ...] = dataclasses.field(
+        default=("flat",), metadata={"help": "one terrain per stage"}
+    )
+    duration_s: float = dataclasses.field(
+        default=30.0, metadata={"help": "simulated seconds of every stage"}
+    )
+    max_forward_m: float | None = dataclasses.field(
+        default=None,
+        metadata={"help": "a stage ends once the torso is this far forward (m); none: no limit"},
+    )
+    c_fall: float = dataclasses.field(
+        default=1.0, metadata={"help": "eq. 8: penalty coefficient of a fall"}
+    )
+    c_nan: float = dataclasses.field(
+        default=10.0,
+        metadata={"help": "eq. 8: penalty coefficient of an impossible joint command (v_nan)"},
+    )
 
     def __post_init__(self) -> None:
         if not self.terrains:
