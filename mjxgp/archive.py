@@ -13,15 +13,15 @@ devices before writing anything, so a foreign archive cannot write outside its f
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import sys
 import tarfile
 import zlib
-from collections.abc import Sequence
 from pathlib import Path, PurePosixPath
 
-from mjxgp import fsio
+from mjxgp import cli, fsio
 
 SUFFIXES = (".tar.gz", ".tgz")
 _ORBAX_TMP = ".orbax-checkpoint-tmp"  # a save in flight (or cut by a kill): never packed
@@ -199,30 +199,38 @@ def unpack(archive: str | Path, dest: str | Path) -> Path:
 # --------------------------------------------------------------------------------------------
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+@dataclasses.dataclass(frozen=True)
+class ArchiveOptions:
+    out: str | None = dataclasses.field(
+        default=None,
+        metadata={
+            "help": "packing: the archive file, none: <run folder>.tar.gz beside it; unpacking: "
+            "the new folder, none: the archive's path without its suffix"
+        },
+    )
+
+
+COMMAND = cli.Command(
+    prog="mjxgp.archive",
+    doc=__doc__.split("\n\n")[0],
+    options=ArchiveOptions,
+    positional="run folder | archive",
+)
+
+
+@cli.command(COMMAND)
+def main(source: str, opts: ArchiveOptions) -> int:
     """``<run folder> [out=<file>]`` packs, ``<archive> [out=<folder>]`` unpacks.
 
     Prints the path written; returns 0, or 2 with a message on a bad argument or archive."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or any(a in ("-h", "--help", "help") for a in argv):
-        print(__doc__.split("\n\n")[0])
-        return 0 if argv else 2
-    paths = [a for a in argv if "=" not in a]
-    opts = dict(a.split("=", 1) for a in argv if "=" in a)
-    if len(paths) != 1 or set(opts) - {"out"}:
-        print("error: expected <run folder | archive> [out=<path>]", file=sys.stderr)
-        return 2
-    src, out = Path(paths[0]), opts.get("out") or None
-    try:
+    src, out = Path(source), opts.out
+    with cli.usage_errors(ArchiveError):
         if src.is_dir():
             got = pack(src, out)
         elif is_archive(src) or src.is_file():
             got = unpack(src, out if out is not None else default_folder(src))
         else:
             raise ArchiveError(f"{src}: no such run folder or archive")
-    except ArchiveError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     print(got)
     return 0
 

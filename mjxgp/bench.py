@@ -23,11 +23,10 @@ import operator
 import os
 import platform
 import statistics
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -35,8 +34,8 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from mjxgp import fsio
-from mjxgp.config import ConfigError, apply, parse_overrides, settings, type_name
+from mjxgp import cli, fsio
+from mjxgp.cli import ConfigError
 from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation, parse_population
 from mjxgp.gp.bench import interpreter_throughput
 from mjxgp.sim import SCENARIOS, SimConfig, gait, make_evaluator
@@ -65,31 +64,79 @@ DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
 
 @dataclasses.dataclass(frozen=True)
 class BenchConfig:
-    population: int = 500
-    scenario: str = "flat"  # a name from mjxgp.sim.SCENARIOS
-    horizon_s: float = 2.0  # simulated seconds per stage (0: the scenario's own duration)
-    repeats: int = 3
-    parts: tuple[str, ...] = DEFAULT_PARTS
-    # scaling: per-step latency of the MJX evaluation against the number of worlds
-    scaling_populations: tuple[int, ...] = (8, 64, 512, 2048, 8192)
-    c_threads: int = 0  # 0: every CPU core
-    # physics: one physics step of the robot model's variants (issue 10), at these world counts
-    physics_worlds: tuple[int, ...] = (64,)
-    physics_steps: int = 300
-    # fidelity: the MuJoCo C settings `sim` is checked against (a fine step, a converged solver)
-    reference: SimConfig = SimConfig(timestep=0.001, iterations=100, ls_iterations=50)
-    # instead of the seeds and random individuals: a run folder (the population of its newest
-    # checkpoint) or a run's best.jsonl (every generation's best); first run, controller 1
-    population_from: str = ""
-    # transfer: the held-out worlds (transfer.k of them, every range of sim.robust's defaults,
-    # pushes included), drawn from fold_in(PRNGKey(transfer_seed), TRANSFER_STREAM): a key no
-    # training run derives its worlds from
-    transfer: RobustConfig = RobustConfig(enabled=True, k=8)
-    transfer_seed: int = 1
-    seed: int = 0
-    out: str = "bench.json"
-    sim: SimConfig = SimConfig()
-    gp: GPConfig = GPConfig()
+    """Settings of ``python -m mjxgp.bench``; each field's help is what ``--help`` shows."""
+
+    population: int = dataclasses.field(
+        default=500, metadata={"help": "individuals (the seeds, then random ones)"}
+    )
+    scenario: Literal[tuple(SCENARIOS)] = dataclasses.field(
+        default="flat", metadata={"help": "scenario of the evaluation"}
+    )
+    horizon_s: float = dataclasses.field(
+        default=2.0, metadata={"help": "simulated seconds per stage; 0: the scenario's duration"}
+    )
+    repeats: int = dataclasses.field(
+        default=3, metadata={"help": "timed calls after the first (compile) one; the median counts"}
+    )
+    parts: tuple[Literal[PARTS], ...] = dataclasses.field(
+        default=DEFAULT_PARTS, metadata={"help": "benchmarks to run"}
+    )
+    scaling_populations: tuple[int, ...] = dataclasses.field(
+        default=(8, 64, 512, 2048, 8192),
+        metadata={"help": "scaling: world counts at which the MJX per-step latency is measured"},
+    )
+    c_threads: int = dataclasses.field(
+        default=0, metadata={"help": "MuJoCo C threads; 0: every CPU core"}
+    )
+    physics_worlds: tuple[int, ...] = dataclasses.field(
+        default=(64,),
+        metadata={
+            "help": "physics: world counts of one physics step of the model's variants (issue 10)"
+        },
+    )
+    physics_steps: int = dataclasses.field(
+        default=300, metadata={"help": "physics: steps per timed call"}
+    )
+    reference: SimConfig = dataclasses.field(
+        default=SimConfig(timestep=0.001, iterations=100, ls_iterations=50),
+        metadata={
+            "help": "fidelity, transfer: the MuJoCo C settings sim is checked against (a fine "
+            "step, a converged solver)"
+        },
+    )
+    population_from: str = dataclasses.field(
+        default="",
+        metadata={
+            "help": "instead of the seeds and random individuals: a run folder (its newest "
+            "checkpoint's population) or a best.jsonl (every generation's best); first run, "
+            "controller 1"
+        },
+    )
+    transfer: RobustConfig = dataclasses.field(
+        default=RobustConfig(enabled=True, k=8),
+        metadata={
+            "help": "transfer: the held-out worlds (sim.robust's default ranges, pushes included)"
+        },
+    )
+    transfer_seed: int = dataclasses.field(
+        default=1,
+        metadata={
+            "help": "transfer: worlds from fold_in(PRNGKey(transfer_seed), TRANSFER_STREAM), "
+            "a key no training run uses"
+        },
+    )
+    seed: int = dataclasses.field(
+        default=0, metadata={"help": "PRNG seed of the random individuals"}
+    )
+    out: str = dataclasses.field(
+        default="bench.json", metadata={"help": "JSON file of every measurement"}
+    )
+    sim: SimConfig = dataclasses.field(
+        default=SimConfig(), metadata={"help": "the simulation measured (as sim.* of training)"}
+    )
+    gp: GPConfig = dataclasses.field(
+        default=GPConfig(), metadata={"help": "the GP settings (as gp.* of training)"}
+    )
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -745,27 +792,19 @@ def table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print("usage: python -m mjxgp.bench [key=value ...]\n")
-        for key, (tp, default, _) in settings(BenchConfig).items():
-            print(f"  {key:<28} {type_name(tp):<16} {json.dumps(default, default=str)}")
-        return 0
-    try:
-        cfg = apply(BenchConfig(), parse_overrides(argv))
-        out = Path(cfg.out)
-        if out.is_dir():  # found now, not after minutes of benchmarks
-            raise ConfigError(f"out: {out} is a folder; name a file")
-        why = fsio.unwritable(out.parent)
-        if why:
-            raise ConfigError(f"out: cannot write {out}: {why}")
-        src = cfg.population_from
-        if src and not Path(src).exists():
-            raise ConfigError(f"population_from: {src} not found (a run folder or best.jsonl)")
-    except (ConfigError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+@cli.command(cli.Command(prog="mjxgp.bench", doc=__doc__, options=BenchConfig))
+def main(cfg: BenchConfig) -> int:
+    """Command-line entry point, ``main(argv)``: run, print the table, write ``out``; 2: bad
+    settings (checked before any benchmark)."""
+    out = Path(cfg.out)
+    if out.is_dir():  # found now, not after minutes of benchmarks
+        raise ConfigError(f"out: {out} is a folder; name a file")
+    why = fsio.unwritable(out.parent)
+    if why:
+        raise ConfigError(f"out: cannot write {out}: {why}")
+    src = cfg.population_from
+    if src and not Path(src).exists():
+        raise ConfigError(f"population_from: {src} not found (a run folder or best.jsonl)")
     res = run(cfg)
     out.parent.mkdir(parents=True, exist_ok=True)
     fsio.atomic_write_text(out, json.dumps(res, indent=2, default=str))

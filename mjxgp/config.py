@@ -1,13 +1,14 @@
-"""Typed training configuration, experiment files and ``key=value`` command-line overrides.
+"""Typed training configuration and experiment files.
 
 One source of truth: the GP and simulation settings live in their own config types
 (:class:`mjxgp.gp.GPConfig`, :class:`mjxgp.sim.Scenario`, :class:`mjxgp.sim.SimConfig`), whose
 defaults are the paper's values; :class:`TrainConfig` nests them and adds only what the training
 command itself needs. Experiment files (``experiments/<exp>.toml``) set only what differs from
-those defaults, and command-line overrides (``gp.population=1000``) go on top.
+those defaults, and command-line overrides (``gp.length=64``) go on top.
 
-Parsing is generic: it walks :func:`dataclasses.fields` of the nested dataclasses and converts
-every value by its field's type, so a new field in any nested config is a new setting for free.
+Parsing is the generic one of :mod:`mjxgp.cli`: it walks :func:`dataclasses.fields` of the
+nested dataclasses and converts every value by its field's type, so a new field in any nested
+config is a new setting for free.
 """
 
 from __future__ import annotations
@@ -16,22 +17,23 @@ import dataclasses
 import difflib
 import json
 import math
-import re
+import os
 import tomllib
-import types
-import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import jax
 
-from mjxgp import archive
+from mjxgp import archive, cli
+from mjxgp.cli import ConfigError, apply, flatten, is_none, parse_overrides, unknown_key, unquote
 from mjxgp.gp import GPConfig
 from mjxgp.sim import Scenario, SimConfig
 
 EXPERIMENTS_DIR = Path(__file__).resolve().parent.parent / "experiments"
+RUNS_DIR = Path("runs")  # new run folders: runs/<exp>/<timestamp>, the newest linked as latest
+LATEST = "latest"  # runs/<exp>/latest: the newest run folder of exp; resume=latest continues it
 CONTROLLERS = (1, 2)  # 1: open loop, 2: with the sensor terminals (paper, section 3.1)
 
 # Tokens of the longest hand-tuned seed program (mjxgp.sim.gait.seed_texts); a test pins it.
@@ -44,10 +46,6 @@ RESUMABLE_OVERRIDES = ("generations", "checkpoint_every")
 # Settings of one command, not of the run: a resumed command sets its own (the next job may
 # have another wall-time limit or cache folder) instead of inheriting them from config.json.
 COMMAND_SETTINGS = ("budget_s", "jax_cache_dir")
-
-
-class ConfigError(ValueError):
-    """A setting is unknown, of the wrong type or impossible; the message names the key."""
 
 
 @dataclass(frozen=True)
@@ -76,15 +74,28 @@ class DistributedConfig:
 class TrainConfig:
     """Everything one ``python -m mjxgp.train`` command needs. Hashable, so it can be static."""
 
-    exp: str = field(default="flat", metadata={"help": "experiment file experiments/<exp>.toml"})
-    gp: GPConfig = field(default_factory=GPConfig)
-    scenario: Scenario = field(default_factory=Scenario)
-    sim: SimConfig = field(default_factory=SimConfig)
+    exp: str = field(
+        default="flat",
+        metadata={
+            "help": "experiments/<exp>.toml (or a .toml path); not with resume= (the run's own)",
+            "required": True,
+        },
+    )
+    gp: GPConfig = field(
+        default_factory=GPConfig, metadata={"help": "genetic programming (mjxgp.gp.GPConfig)"}
+    )
+    scenario: Scenario = field(
+        default_factory=Scenario,
+        metadata={"help": "what an evaluation asks: stages, durations, eq. 8's penalties"},
+    )
+    sim: SimConfig = field(
+        default_factory=SimConfig, metadata={"help": "simulation and controller (MuJoCo MJX)"}
+    )
     runs: int = field(default=1, metadata={"help": "independent evolutions per controller"})
     first_run: int = field(
         default=0, metadata={"help": "index of the first run (a run's key stream depends on it)"}
     )
-    controllers: tuple[int, ...] = field(
+    controllers: tuple[Literal[CONTROLLERS], ...] = field(
         default=CONTROLLERS, metadata={"help": "1: open loop, 2: with sensor feedback"}
     )
     population: int = field(
@@ -106,7 +117,11 @@ class TrainConfig:
     checkpoint_every: int = field(default=1, metadata={"help": "generations between checkpoints"})
     overwrite: bool = field(default=False, metadata={"help": "replace an existing out folder"})
     resume: str | None = field(
-        default=None, metadata={"help": "run folder or .tar.gz archive (mjxgp.archive) to continue"}
+        default=None,
+        metadata={
+            "help": "run folder or .tar.gz archive (mjxgp.archive) to continue; latest: with "
+            "exp=, runs/<exp>/latest"
+        },
     )
     budget_s: float | None = field(
         default=None,
@@ -119,7 +134,10 @@ class TrainConfig:
         default=None,
         metadata={"help": "persistent JAX compilation cache folder, shared by later commands"},
     )
-    distributed: DistributedConfig = field(default_factory=DistributedConfig)
+    distributed: DistributedConfig = field(
+        default_factory=DistributedConfig,
+        metadata={"help": "multi-host runs through jax.distributed (off: one host)"},
+    )
 
     @property
     def n_stages(self) -> int:
@@ -131,228 +149,9 @@ class TrainConfig:
 jax.tree_util.register_static(TrainConfig)
 
 
-# --------------------------------------------------------------------------------------------
-# Generic walk over nested dataclasses
-# --------------------------------------------------------------------------------------------
-
-
-def _hints(cls: type) -> dict[str, Any]:
-    """Resolved field types of a dataclass (string annotations evaluated in its module)."""
-    try:
-        return typing.get_type_hints(cls)
-    except Exception:  # an annotation we cannot evaluate: fall back to the default's type
-        return {}
-
-
-def _field_type(cls: type, f: dataclasses.Field) -> Any:
-    tp = _hints(cls).get(f.name, f.type)
-    if isinstance(tp, str):
-        default = _default(f)
-        tp = type(default) if default is not None else str
-    return tp
-
-
-def _default(f: dataclasses.Field) -> Any:
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    if f.default_factory is not dataclasses.MISSING:
-        return f.default_factory()
-    return None
-
-
-def settings(cls: type = TrainConfig, prefix: str = "") -> dict[str, tuple[Any, Any, str]]:
-    """All leaf settings as ``{dotted key: (type, default, help)}``, walking nested dataclasses."""
-    out: dict[str, tuple[Any, Any, str]] = {}
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
-        tp = _field_type(cls, f)
-        key = prefix + f.name
-        if dataclasses.is_dataclass(tp):
-            out.update(settings(tp, key + "."))
-        else:
-            out[key] = (tp, _default(f), f.metadata.get("help", ""))
-    return out
-
-
-def type_name(tp: Any) -> str:
-    """Readable name of a field type: ``int``, ``tuple[str, ...]``, ``float | None``."""
-    if tp is type(None):
-        return "None"
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        return " | ".join(type_name(a) for a in typing.get_args(tp))
-    if origin is typing.Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
-    if origin in (tuple, list):
-        args = typing.get_args(tp)
-        inner = ", ".join("..." if a is Ellipsis else type_name(a) for a in args)
-        return f"{origin.__name__}[{inner}]"
-    return getattr(tp, "__name__", str(tp))
-
-
-_TRUE = {"true", "1", "yes", "on"}
-_FALSE = {"false", "0", "no", "off"}
-_NONE = {"none", "null", ""}
-
-
-def _split_list(text: str) -> list[str]:
-    text = text.strip()
-    if text[:1] in "[(" and text[-1:] in "])":
-        text = text[1:-1]
-    return [t.strip() for t in text.split(",") if t.strip()]
-
-
-def _unquote(text: str) -> str:
-    text = text.strip()
-    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
-        return text[1:-1]
-    return text
-
-
-def coerce(value: Any, tp: Any, key: str) -> Any:
-    """Convert ``value`` (a command-line string, or a TOML/JSON value) to the field type ``tp``.
-
-    Raises:
-        ConfigError: naming ``key``, its type and the offending value.
-    """
-
-    def fail(extra: str = "") -> ConfigError:
-        return ConfigError(
-            f"{key}: expected {type_name(tp)}, got {value!r}" + (f" ({extra})" if extra else "")
-        )
-
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if type(None) in args and (
-            value is None or (isinstance(value, str) and value.strip().lower() in _NONE)
-        ):
-            return None
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return coerce(value, a, key)
-            except ConfigError:
-                pass
-        raise fail()
-    if origin is typing.Literal:
-        choices = typing.get_args(tp)
-        v = _unquote(value) if isinstance(value, str) else value
-        for c in choices:
-            if v == c or (isinstance(v, str) and not isinstance(c, str) and v == str(c)):
-                return c
-        raise ConfigError(f"{key}: {value!r} is not one of {', '.join(map(repr, choices))}")
-    if origin in (tuple, list):
-        args = typing.get_args(tp)
-        items = _split_list(value) if isinstance(value, str) else value
-        if not isinstance(items, Sequence) or isinstance(items, str | bytes):
-            raise fail("a list such as [1,2]")
-        if len(args) == 2 and args[1] is Ellipsis:
-            elem_types = [args[0]] * len(items)
-        elif args:
-            if len(items) != len(args):
-                raise fail(f"{len(args)} items")
-            elem_types = list(args)
-        else:
-            elem_types = [Any] * len(items)
-        pairs = enumerate(zip(items, elem_types, strict=True))
-        conv = [coerce(v, t, f"{key}[{i}]") for i, (v, t) in pairs]
-        return tuple(conv) if origin is tuple else conv
-    if tp is Any:
-        return _unquote(value) if isinstance(value, str) else value
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.strip().lower() in _TRUE | _FALSE:
-            return value.strip().lower() in _TRUE
-        raise fail("true or false")
-    if tp is int:
-        if isinstance(value, bool):
-            raise fail()
-        if isinstance(value, int):
-            return value
-        if isinstance(value, str) and re.fullmatch(r"[+-]?\d+", value.strip()):
-            return int(value)
-        raise fail("an integer")
-    if tp is float:
-        if isinstance(value, bool):
-            raise fail()
-        if isinstance(value, int | float):
-            return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                raise fail("a number") from None
-        raise fail("a number")
-    if tp is str:
-        if isinstance(value, str):
-            return _unquote(value)
-        raise fail()
-    # Any other type (e.g. an enum or a custom class): try its constructor.
-    if isinstance(tp, type) and isinstance(value, tp):
-        return value
-    try:
-        return tp(_unquote(value) if isinstance(value, str) else value)
-    except Exception:
-        raise fail() from None
-
-
-def _unknown_key(key: str, known: Sequence[str]) -> ConfigError:
-    close = difflib.get_close_matches(key, known, n=5, cutoff=0.5)
-    leaf = key.rsplit(".", 1)[-1]
-    close += [k for k in known if k.rsplit(".", 1)[-1] == leaf and k not in close]
-    hint = f"; did you mean {', '.join(close)}?" if close else ""
-    return ConfigError(f"unknown setting {key!r}{hint} (python -m mjxgp.train --help lists all)")
-
-
-def apply(cfg: Any, updates: Mapping[str, Any], prefix: str = "") -> Any:
-    """Return ``cfg`` with flat dotted-key ``updates`` (strings or typed values) applied.
-
-    Nested dataclasses are rebuilt with :func:`dataclasses.replace`, so their own
-    ``__post_init__`` checks run; their errors come back as :class:`ConfigError`.
-    """
-    known = list(settings(type(cfg), prefix).keys())
-    nested: dict[str, dict[str, Any]] = {}
-    direct: dict[str, Any] = {}
-    fields = {f.name: f for f in dataclasses.fields(cfg) if f.init}
-    for key, value in updates.items():
-        rel = key[len(prefix) :]
-        head, _, rest = rel.partition(".")
-        if head not in fields:
-            raise _unknown_key(key, known)
-        tp = _field_type(type(cfg), fields[head])
-        if dataclasses.is_dataclass(tp):
-            if not rest:
-                raise ConfigError(f"{key} is a section; set its fields, e.g. {known[0]}")
-            nested.setdefault(head, {})[key] = value
-        elif rest:
-            raise _unknown_key(key, known)
-        else:
-            direct[head] = coerce(value, tp, key)
-    for head, sub in nested.items():
-        direct[head] = apply(getattr(cfg, head), sub, prefix + head + ".")
-    try:
-        return dataclasses.replace(cfg, **direct)
-    except (ValueError, TypeError) as e:
-        where, msg = prefix.rstrip(".") or "config", str(e)
-        if msg.split(" ", 1)[0] in fields:  # "p_mutation must be ..." names its field
-            msg = prefix + msg
-        raise ConfigError(msg if msg.startswith(where) else f"{where}: {msg}") from e
-
-
-def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested tables (TOML/JSON) to flat dotted keys: ``{"gp": {"population": 8}}`` ->
-    ``{"gp.population": 8}``."""
-    out: dict[str, Any] = {}
-    for k, v in tree.items():
-        if isinstance(v, Mapping):
-            out.update(flatten(v, f"{prefix}{k}."))
-        else:
-            out[prefix + k] = v
-    return out
+def settings(obj: Any = TrainConfig, prefix: str = "") -> dict[str, cli.Setting]:
+    """:func:`mjxgp.cli.settings`, of training's settings by default."""
+    return cli.settings(obj, prefix)
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
@@ -493,18 +292,6 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     return cfg
 
 
-def parse_overrides(argv: Sequence[str]) -> dict[str, str]:
-    """``["a.b=1", "c=[1,2]"]`` -> ``{"a.b": "1", "c": "[1,2]"}`` (later ones win)."""
-    out: dict[str, str] = {}
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        key = key.strip().removeprefix("--")
-        if not sep or not key:
-            raise ConfigError(f"expected key=value, got {arg!r} (--help lists the settings)")
-        out[key] = value
-    return out
-
-
 def load_config(argv: Sequence[str]) -> TrainConfig:
     """Resolve a command line into a validated :class:`TrainConfig`; pure (reads files only).
 
@@ -515,14 +302,16 @@ def load_config(argv: Sequence[str]) -> TrainConfig:
     unpacking nothing) and sets ``out`` to the new folder it is to unpack into: ``out=`` if
     given, else the archive's path without the suffix; ``resume`` stays the archive's path.
     """
-    overrides = parse_overrides(argv)
+    overrides = parse_overrides(argv, TrainConfig)
     known = settings()
     for key in overrides:
         if key not in known:
-            raise _unknown_key(key, list(known))
-    if overrides.get("resume", "").strip().lower() not in _NONE:
-        source = Path(_unquote(overrides.pop("resume")))
-        out = _unquote(overrides.pop("out", "")) or None
+            raise unknown_key(key, list(known))
+    if not is_none(overrides.get("resume", "")):
+        source = Path(unquote(overrides.pop("resume")))
+        if str(source) == LATEST:
+            source = latest_run(unquote(overrides.pop("exp", "")))
+        out = unquote(overrides.pop("out", "")) or None
         if archive.is_archive(source) or source.is_file():
             try:
                 text = archive.read_text(source, "config.json")
@@ -553,35 +342,27 @@ def load_config(argv: Sequence[str]) -> TrainConfig:
             raise ConfigError(f"{', '.join(extra)}: cannot change on resume; only {allowed}")
         cfg = apply(cfg, overrides)
         return validate(dataclasses.replace(cfg, resume=str(source), out=str(folder)))
-    exp = _unquote(overrides.pop("exp", "")) or None
+    exp = unquote(overrides.pop("exp", "")) or None
     if exp is None:
         raise ConfigError(f"exp: required, e.g. exp=flat; choices: {', '.join(experiments())}")
     cfg = apply(TrainConfig(), load_experiment(exp))
-    name = Path(exp).stem if exp.endswith(".toml") else exp
-    cfg = apply(dataclasses.replace(cfg, exp=name), overrides)
+    cfg = apply(dataclasses.replace(cfg, exp=exp_name(exp)), overrides)
     return validate(cfg)
 
 
-def format_help() -> str:
-    """``--help`` text: usage, experiments and every setting with its type and default."""
-    rows = []
-    for key, (tp, default, doc) in settings().items():
-        d = json.dumps(list(default) if isinstance(default, tuple) else default)
-        rows.append((key, type_name(tp), d, doc))
-    w = max(len(r[0]) for r in rows)
-    wt = max(len(r[1]) for r in rows)
-    lines = [
-        "usage: python -m mjxgp.train exp=<name> [key=value ...]",
-        "       python -m mjxgp.train resume=<run folder> [generations=N] [budget_s=S]",
-        "       python -m mjxgp.train resume=<archive.tar.gz> [out=<new folder>] [...]",
-        "exit status: 0 finished, 2 bad settings or archive, 75 stopped at budget_s (resume",
-        "       to continue), 130 interrupted (resume to continue)",
-        "",
-        f"experiments ({EXPERIMENTS_DIR}): {', '.join(experiments())}",
-        "values: int, float, bool (true/false), str, lists [1,2], none for optional",
-        "",
-        "settings (type, default; experiment files override defaults):",
-    ]
-    for key, t, d, doc in rows:
-        lines.append(f"  {key:<{w}}  {t:<{wt}}  = {d}" + (f"   # {doc}" if doc else ""))
-    return "\n".join(lines)
+def exp_name(exp: str) -> str:
+    """An experiment's name: the file's stem for a .toml path."""
+    return Path(exp).stem if exp.endswith(".toml") else exp
+
+
+def latest_run(exp: str) -> Path:
+    """The run folder ``runs/<exp>/latest`` points to (``resume=latest``)."""
+    if not exp:
+        raise ConfigError(
+            f"resume: {LATEST} needs the experiment: exp=<name> resume={LATEST} "
+            f"(continues {RUNS_DIR}/<name>/{LATEST})"
+        )
+    link = RUNS_DIR / exp_name(exp) / LATEST
+    if not link.is_dir():
+        raise ConfigError(f"resume: no run folder {link} (no run of exp={exp} started here)")
+    return link.parent / os.readlink(link) if link.is_symlink() else link

@@ -1,10 +1,10 @@
-"""``python -m mjxgp.export <run folder | champion file> --lang python|c [out=<file>]
-[run=<r>] [controller=<c>]``: write one self-contained controller source file (Python,
-standard library only; or C99, libm only) of one individual, with one step function:
-``step(k, sensors) -> 12 joint targets`` (k the control step count, t = k * control_dt).
+"""``python -m mjxgp.export <run folder | champion file> --lang python|c [key=value ...]``:
+write one self-contained controller source file (Python, standard library only; or C99, libm
+only) of one individual, with one step function: ``step(k, sensors) -> 12 joint targets``
+(k the control step count, t = k * control_dt).
 
-``python -m mjxgp.export <run folder> --champion [out=<file>] [run=<r>] [controller=<c>]``
-writes the champion file (mjxgp.analysis.champion) of that individual instead.
+``python -m mjxgp.export <run folder> --champion [key=value ...]`` writes the champion file
+(mjxgp.analysis.champion) of that individual instead.
 
 A run folder gives its best individual (stored fitness) of ``run`` and ``controller`` (default:
 the fittest of all); a champion file its one. Default ``out``: beside the source
@@ -15,41 +15,28 @@ conventions and the servo mapping (mjxgp.analysis.codegen). Exit status 2: bad a
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Sequence
+import dataclasses
 from pathlib import Path
+from typing import Literal
 
-KEYS = ("out", "run", "controller")
+from mjxgp import cli
+from mjxgp.analysis import champion, codegen
+from mjxgp.cli import ConfigError
+
 SUFFIX = {"python": ".py", "c": ".c", "champion": ".json"}
 
 
-def parse_args(argv: Sequence[str]) -> tuple[str, str, dict[str, str]]:
-    """(source, what: python | c | champion, options); ValueError naming a bad argument."""
-    args = list(argv)
-    if not args or args[0].startswith("-"):
-        raise ValueError("expected a run folder or champion file first")
-    source, what, opts = args.pop(0), None, {}
-    while args:
-        a = args.pop(0)
-        if a == "--champion":
-            what = "champion"
-        elif a == "--lang" or a.startswith("--lang="):
-            lang = a.partition("=")[2] if "=" in a else (args.pop(0) if args else "")
-            if lang not in ("python", "c"):
-                raise ValueError(f"--lang {lang!r}: expected python or c")
-            what = lang
-        else:
-            k, sep, v = a.partition("=")
-            if not sep or k not in KEYS:
-                raise ValueError(
-                    f"expected --lang, --champion, out=, run= or controller=, got {a!r}"
-                )
-            if k != "out" and not v.lstrip("-").isdigit():
-                raise ValueError(f"{k}={v!r}: expected an integer")
-            opts[k] = v
-    if what is None:
-        raise ValueError("say what to write: --lang python, --lang c or --champion")
-    return source, what, opts
+@dataclasses.dataclass(frozen=True)
+class ExportOptions(champion.Pick):
+    lang: Literal["python", "c"] | None = dataclasses.field(
+        default=None, metadata={"help": "write controller source in this language"}
+    )
+    champion: bool = dataclasses.field(
+        default=False, metadata={"help": "write the champion file instead (a run folder only)"}
+    )
+    out: str | None = dataclasses.field(
+        default=None, metadata={"help": "file to write; none: beside the source"}
+    )
 
 
 def default_out(source: str, what: str, ch) -> Path:
@@ -62,35 +49,34 @@ def default_out(source: str, what: str, ch) -> Path:
     return src.with_suffix(SUFFIX[what])
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point; returns the exit status (2: bad arguments)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("-h", "--help", "help"):
-        print(__doc__)
-        return 0
-    from mjxgp.analysis import champion, codegen
+COMMAND = cli.Command(
+    prog="mjxgp.export",
+    doc=__doc__,
+    options=ExportOptions,
+    positional="run folder | champion file",
+)
 
-    try:
-        source, what, opts = parse_args(argv)
-        if what == "champion" and not Path(source).is_dir():
-            raise ValueError(f"--champion needs a run folder, got {source!r}")
-        ch = champion.load_any(
-            source,
-            run=int(opts["run"]) if "run" in opts else None,
-            controller=int(opts["controller"]) if "controller" in opts else None,
-        )
-        out = Path(opts["out"]) if "out" in opts else default_out(source, what, ch)
+
+@cli.command(COMMAND)
+def main(source: str, opts: ExportOptions) -> int:
+    """Command-line entry point, ``main(argv)``; returns the exit status (2: bad arguments)."""
+    if (opts.lang is None) == (not opts.champion):
+        raise ConfigError("lang, champion: write what? --lang python, --lang c or --champion")
+    what = "champion" if opts.champion else opts.lang
+    if what == "champion" and not Path(source).is_dir():
+        raise ConfigError(f"champion: needs a run folder, got {source!r}")
+    with cli.usage_errors(FileNotFoundError, ValueError):
+        ch = champion.load_any(source, run=opts.run, controller=opts.controller)
+    out = Path(opts.out) if opts.out is not None else default_out(source, what, ch)
+    with cli.usage_errors(OSError):  # an unwritable out=
         if what == "champion":
             champion.save(ch, out)
         else:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(codegen.export_source(ch, what))
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     print(f"wrote {out} ({ch.label}, controller {ch.controller})")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

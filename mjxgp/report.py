@@ -1,7 +1,7 @@
-"""``python -m mjxgp.report <run folder> [checkpoint=<g>] [replay_s=<s>] [out=<dir>]
-[reference=true|false] [video=true|false]``: the paper's figures and tables for one run, as
-report.md + PNGs, and videos (MP4 + GIF, ``video/``) of the best of each run and controller
-on each stage and on the full slope, where an OpenGL backend renders (mjxgp.analysis.video).
+"""``python -m mjxgp.report <run folder> [key=value ...]``: the paper's figures and tables for
+one run, as report.md + PNGs, and videos (MP4 + GIF, ``video/``) of the best of each run and
+controller on each stage and on the full slope, where an OpenGL backend renders
+(mjxgp.analysis.video).
 
 Writes ``<run folder>/report/`` (or ``out=``). Every replay stacks all its individuals into one
 batched MJX call per scenario. ``replay_s`` shortens every replayed stage (tests, quick looks);
@@ -10,22 +10,22 @@ stored fitnesses are only comparable with replays of the run's own duration.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import jax
 import numpy as np
 
-from mjxgp import fsio
+from mjxgp import cli, fsio
 from mjxgp.analysis import checks, figures, plausibility, replay
 from mjxgp.analysis import video as vid
 from mjxgp.analysis.replay import Replay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_config, load_run, seed_solutions
-from mjxgp.config import ConfigError, coerce
+from mjxgp.cli import ConfigError
 from mjxgp.sim import SCENARIOS
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
 
@@ -98,14 +98,17 @@ def build_report(
     out: str | Path | None = None,
     reference: bool = True,
     video: bool = True,
+    run: Run | None = None,
 ) -> Path:
-    """Replay the run's best individuals and write report.md and its figures; returns its path."""
+    """Replay the run's best individuals and write report.md and its figures; returns its path.
+
+    ``run``: the folder at ``checkpoint`` if already loaded (by the command, to fail early)."""
     t0 = time.perf_counter()
 
     def say(msg: str) -> None:  # progress: replays of long stages take minutes on a CPU
         print(f"[report {time.perf_counter() - t0:4.0f} s] {msg}", flush=True)
 
-    run: Run = load_run(folder, checkpoint)
+    run = run if run is not None else load_run(folder, checkpoint)
     cfg = run.cfg
     out = Path(out) if out is not None else Path(folder) / "report"
     out.mkdir(parents=True, exist_ok=True)
@@ -361,61 +364,55 @@ def build_report(
     return path
 
 
-def parse_args(argv: Sequence[str]) -> tuple[str, dict[str, Any]]:
-    """``<run folder> [key=value ...]`` -> (folder, build_report keyword arguments).
+@dataclasses.dataclass(frozen=True)
+class ReportOptions:
+    """``key=value`` settings of the report command: :func:`build_report`'s keyword arguments."""
 
-    Pure; raises ConfigError naming the key (or the argument) and what it accepts."""
-    if not argv or "=" in argv[0]:
-        raise ConfigError("expected the run folder first: python -m mjxgp.report <run folder> ...")
-    raw: dict[str, str] = {}
-    for a in argv[1:]:
-        k, sep, v = a.partition("=")
-        if not sep or k not in _OPTIONS:
-            raise ConfigError(f"expected {', '.join(k + '=' for k in _OPTIONS)} got {a!r}")
-        raw[k] = v
-    opts: dict[str, Any] = {}
-    for k, v in raw.items():
-        tp = _OPTIONS[k]
-        opts[k] = coerce(v, tp, k)
-    if opts.get("checkpoint") is not None and opts["checkpoint"] < 0:
-        raise ConfigError(f"checkpoint: must be a generation >= 0, got {opts['checkpoint']}")
-    r = opts.get("replay_s")
-    if r is not None and not (r > 0 and math.isfinite(r)):
-        raise ConfigError(f"replay_s: must be a positive number of seconds, got {r}")
-    out = opts.get("out")
-    if out is not None:
-        if Path(out).exists() and not Path(out).is_dir():
+    checkpoint: int | None = dataclasses.field(
+        default=None, metadata={"help": "generation of the checkpoint to report; none: the newest"}
+    )
+    replay_s: float | None = dataclasses.field(
+        default=None,
+        metadata={"help": "shorten every replayed stage to this (s); none: the run's duration"},
+    )
+    out: str | None = dataclasses.field(
+        default=None, metadata={"help": "output folder; none: <run folder>/report"}
+    )
+    reference: bool = dataclasses.field(
+        default=True, metadata={"help": "also replay the best in MuJoCo C (the reference path)"}
+    )
+    video: bool = dataclasses.field(
+        default=True, metadata={"help": "render the videos (MP4 + GIF; needs an OpenGL backend)"}
+    )
+
+    def __post_init__(self) -> None:  # messages start with the field: mjxgp.cli names the key
+        if self.checkpoint is not None and self.checkpoint < 0:
+            raise ValueError(f"checkpoint: must be a generation >= 0, got {self.checkpoint}")
+        r = self.replay_s
+        if r is not None and not (r > 0 and math.isfinite(r)):
+            raise ValueError(f"replay_s: must be a positive number of seconds, got {r}")
+
+
+COMMAND = cli.Command(
+    prog="mjxgp.report", doc=__doc__, options=ReportOptions, positional="run folder"
+)
+
+
+@cli.command(COMMAND)
+def main(folder: str, opts: ReportOptions) -> int:
+    """Command-line entry point, ``main(argv)``; returns the exit status (2: bad arguments or
+    run folder, with a one-line message on stderr naming the key or the file)."""
+    if opts.out is not None:
+        out = Path(opts.out)
+        if out.exists() and not out.is_dir():
             raise ConfigError(f"out: {out} is a file, not a folder")
         why = fsio.unwritable(out)
         if why:
             raise ConfigError(f"out: cannot write {out}: {why}")
-    return argv[0], opts
-
-
-# build_report's options and their types (converted and checked like mjxgp.train's settings)
-_OPTIONS: dict[str, Any] = {
-    "checkpoint": int | None,
-    "replay_s": float | None,
-    "out": str | None,
-    "reference": bool,
-    "video": bool,
-}
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point; returns the exit status (2: bad arguments or run folder, with
-    a one-line message on stderr naming the key or the file)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help", "help"):
-        print(__doc__)
-        return 0 if argv else 2
-    try:
-        folder, opts = parse_args(argv)
+    with cli.usage_errors(FileNotFoundError, ValueError):  # a bad checkpoint= (ConfigError too)
         load_config(folder)  # a missing, foreign or damaged folder fails here, in one line
-        path = build_report(folder, **opts)
-    except (FileNotFoundError, ValueError) as e:  # ConfigError is a ValueError
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        run = load_run(folder, opts.checkpoint)
+    path = build_report(folder, run=run, **dataclasses.asdict(opts))
     print(f"wrote {path}")
     return 0
 

@@ -48,8 +48,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from mjxgp import cli, fsio
 from mjxgp import config as C
-from mjxgp import fsio
 from mjxgp.config import ConfigError, TrainConfig
 
 MakeEvaluate = Callable[[TrainConfig], Any]
@@ -58,7 +58,7 @@ MakeEvaluate = Callable[[TrainConfig], Any]
 CHECKPOINT_DIR = "checkpoints"
 RUN_MARKER = ".mjxgp-run"  # written into every run folder this project creates
 EXIT_FINISHED = 0
-EXIT_BAD_SETTINGS = 2
+EXIT_BAD_SETTINGS = cli.EXIT_USAGE
 EXIT_RESUME = 75  # EX_TEMPFAIL of sysexits.h: "try again", here "resume me"
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports for Ctrl-C
 MAX_TO_KEEP = 3  # more than one, so a corrupt last checkpoint can fall back to the previous
@@ -112,11 +112,24 @@ def seed_programs(cfg: TrainConfig) -> Any:
 def default_out(cfg: TrainConfig) -> Path:
     """``runs/<exp>/<UTC timestamp>``; a numeric suffix if two commands start the same second."""
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
-    base = Path("runs") / cfg.exp / stamp
+    base = C.RUNS_DIR / cfg.exp / stamp
     out, i = base, 1
     while out.exists():
         out, i = base.with_name(f"{stamp}-{i}"), i + 1
     return out
+
+
+def link_latest(out: Path) -> None:
+    """Point ``<out's parent>/latest`` at ``out``, so ``resume=latest`` (and TensorBoard, a
+    shell) find the newest run without its timestamp; a file system without links skips it."""
+    link, tmp = out.parent / C.LATEST, out.parent / f".{C.LATEST}.{os.getpid()}"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp.unlink(missing_ok=True)
+        os.symlink(out.name, tmp, target_is_directory=True)
+        os.replace(tmp, link)  # atomic: a reader sees the old or the new link
+    except OSError as e:
+        print(f"note: {link} not updated ({e})")
 
 
 def state_digest(tree: Any) -> str:
@@ -729,30 +742,40 @@ def _resume_hint(cfg: TrainConfig) -> str:
     return f"python -m mjxgp.train resume={cfg.out}{budget}{cache}"
 
 
-def main(argv: Sequence[str] | None = None, *, make_evaluate: MakeEvaluate | None = None) -> int:
-    """Command-line entry point; returns the exit status: 0 finished, 2 bad settings or archive,
-    75 stopped at ``budget_s`` (resume to continue), 130 interrupted (resume to continue)."""
+COMMAND = cli.Command(
+    prog="mjxgp.train",
+    doc=__doc__.split("\n\n")[0]
+    + f"\n\nExperiments ({C.EXPERIMENTS_DIR}): {', '.join(C.experiments())}.\n\n"
+    + __doc__.split("\n\n")[-1],
+    options=TrainConfig,
+    usage=(
+        "resume=<run folder> [generations=N] [budget_s=S]",
+        "resume=<archive.tar.gz> [out=<new folder>] [...]",
+        f"exp=<name> resume={C.LATEST} [...]    (continues {C.RUNS_DIR}/<name>/{C.LATEST})",
+    ),
+    load=C.load_config,
+)
+
+
+@cli.command(COMMAND)
+def main(cfg: TrainConfig, *, make_evaluate: MakeEvaluate | None = None) -> int:
+    """Command-line entry point, ``main(argv)``; returns the exit status: 0 finished, 2 bad
+    settings or archive, 75 stopped at ``budget_s`` (resume to continue), 130 interrupted
+    (resume to continue)."""
     started = time.perf_counter()  # budget_s counts from here: compile time is in the budget
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if any(a in ("-h", "--help", "help") for a in argv):
-        print(__doc__.split("\n\n")[0])
-        print(C.format_help())
-        return 0
-    try:
-        cfg = C.load_config(argv)
-        if cfg.distributed.enabled:
-            cfg = start_distributed(cfg)
-        cfg = prepare_folder(cfg)
-        check_resume(cfg)
-        cfg = unpack_resume(cfg)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return EXIT_BAD_SETTINGS
+    new_default_folder = cfg.out is None and cfg.resume is None
+    if cfg.distributed.enabled:
+        cfg = start_distributed(cfg)
+    cfg = prepare_folder(cfg)
+    check_resume(cfg)
+    cfg = unpack_resume(cfg)
     use_compilation_cache(cfg.jax_cache_dir)
     print(
         f"{cfg.out}: exp={cfg.exp} runs={cfg.runs} controllers={list(cfg.controllers)} "
         f"population={cfg.population} generations={cfg.generations} seed={cfg.seed}"
     )
+    if new_default_folder:
+        link_latest(Path(cfg.out))
     try:
         signal.signal(signal.SIGTERM, _sigterm)
     except ValueError:  # not the main thread

@@ -1,68 +1,52 @@
-"""``python -m mjxgp.view <run folder | champion file> [run=<r>] [controller=<c>]
-[stage=<i | terrain>] [speed=<x>]``: replay one individual in MuJoCo C in MuJoCo's
-interactive viewer, at real time (``speed`` x), with the terrain drawn.
+"""``python -m mjxgp.view <run folder | champion file> [key=value ...]``: replay one individual
+in MuJoCo C in MuJoCo's interactive viewer, at real time (``speed`` x), with the terrain drawn.
 
 A run folder gives its best individual (stored fitness) of ``run`` and ``controller`` (default:
-the fittest); a champion file (mjxgp.analysis.champion) its one. ``stage`` is an index into
-the scenario's stages (default 0) or a terrain name (``sine``: the 80 s full-slope test). The
-controller is the project's own (the reference path's), stepped one control period at a time
+the fittest); a champion file (mjxgp.analysis.champion) its one. The controller is the
+project's own (the reference path's), stepped one control period at a time
 (mjxgp.analysis.live). Needs a display. Exit status 2: bad arguments.
 """
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Sequence
+import dataclasses
+import math
 
-KEYS = ("run", "controller", "stage", "speed")
-
-
-def parse_args(argv: Sequence[str]) -> tuple[str, dict[str, str]]:
-    """(source, options) from the command line; ValueError naming a bad argument."""
-    if not argv:
-        raise ValueError("expected a run folder or champion file")
-    source, opts = argv[0], {}
-    for a in argv[1:]:
-        k, sep, v = a.partition("=")
-        if not sep or k not in KEYS:
-            raise ValueError(f"expected {'=, '.join(KEYS)}=, got {a!r}")
-        opts[k] = v
-    for k in ("run", "controller"):
-        if k in opts and not opts[k].lstrip("-").isdigit():
-            raise ValueError(f"{k}={opts[k]!r}: expected an integer")
-    if "speed" in opts:
-        try:
-            ok = float(opts["speed"]) > 0
-        except ValueError:
-            ok = False
-        if not ok:
-            raise ValueError(f"speed={opts['speed']!r}: expected a positive number")
-    return source, opts
+from mjxgp import cli
+from mjxgp.analysis import champion, live
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point; returns the exit status (2: bad arguments)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("-h", "--help", "help"):
-        print(__doc__)
-        return 0
-    from mjxgp.analysis import champion, live
+@dataclasses.dataclass(frozen=True)
+class ViewOptions(champion.Pick):
+    stage: str | None = dataclasses.field(
+        default=None,
+        metadata={
+            "help": "an index into the scenario's stages, or a terrain name (sine: the 80 s "
+            "full-slope test); none: stage 0"
+        },
+    )
+    speed: float = dataclasses.field(default=1.0, metadata={"help": "times real time"})
 
-    try:
-        source, opts = parse_args(argv)
-        ch = champion.load_any(
-            source,
-            run=int(opts["run"]) if "run" in opts else None,
-            controller=int(opts["controller"]) if "controller" in opts else None,
-        )
-        terrain, duration = live.stage_of(ch, opts.get("stage"))
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    def __post_init__(self) -> None:  # the message starts with the field: mjxgp.cli names it
+        if not (self.speed > 0 and math.isfinite(self.speed)):
+            raise ValueError(f"speed: must be a positive number, got {self.speed}")
+
+
+COMMAND = cli.Command(
+    prog="mjxgp.view", doc=__doc__, options=ViewOptions, positional="run folder | champion file"
+)
+
+
+@cli.command(COMMAND)
+def main(source: str, opts: ViewOptions) -> int:
+    """Command-line entry point, ``main(argv)``; returns the exit status (2: bad arguments)."""
+    with cli.usage_errors(FileNotFoundError, ValueError):
+        ch = champion.load_any(source, run=opts.run, controller=opts.controller)
+        terrain, duration = live.stage_of(ch, opts.stage)
     print(f"{ch.label} on {terrain} ({duration:g} s); close the window to quit")
-    live.view(ch, terrain, duration, float(opts.get("speed", 1.0)))
+    live.view(ch, terrain, duration, opts.speed)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -11,7 +11,7 @@ from mjxgp.sim.cpg import CPGConfig
 
 def test_bad_settings_are_named(capsys) -> None:
     assert bench.main(["parts=[mjx,nope]"]) == 2
-    assert "parts: unknown ['nope']" in capsys.readouterr().err
+    assert "parts[1]: 'nope' is not one of 'mjx'" in capsys.readouterr().err
     assert bench.main(["population=0"]) == 2
     cfg = bench.BenchConfig(population_from="/nonexistent/run")
     with pytest.raises(ValueError, match="/nonexistent/run"):  # a one-line error naming it

@@ -132,10 +132,14 @@ def test_resume_reads_the_folder_config(tmp_path: Path) -> None:
         C.load_config([f"resume={tmp_path / 'missing'}"])
 
 
-def test_help_lists_every_setting() -> None:
-    text = C.format_help()
-    for key, (tp, _, _) in C.settings().items():
-        assert key in text and C.type_name(tp) in text
+def test_help_lists_every_setting(capsys) -> None:
+    from mjxgp import train
+
+    assert train.main(["--help"]) == 0
+    text = capsys.readouterr().out
+    for key in C.settings():
+        assert f"  {key}: " in text
+    # the one subprocess check: a fresh interpreter, so MJX's import-time Warp notice would show
     out = subprocess.run(
         [sys.executable, "-m", "mjxgp.train", "--help"],
         cwd=ROOT,
@@ -145,7 +149,8 @@ def test_help_lists_every_setting() -> None:
     )
     assert out.returncode == 0
     assert "population" in out.stdout and "scenario.duration_s" in out.stdout
-    assert "500" in out.stdout
+    assert "= 500" in out.stdout
+    assert "Failed to import" not in out.stdout + out.stderr
 
 
 # --------------------------------------------------------------------------------------------

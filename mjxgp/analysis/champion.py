@@ -209,6 +209,20 @@ def load(path: str | Path) -> Champion:
     return from_json(tree, str(path))
 
 
+@dataclasses.dataclass(frozen=True)
+class Pick:
+    """Which individual of a run folder a command takes (see :func:`load_any`); the settings
+    ``run=`` and ``controller=`` of mjxgp.export and mjxgp.view."""
+
+    run: int | None = dataclasses.field(
+        default=None, metadata={"help": "run of a run folder; none: the fittest of all runs"}
+    )
+    controller: int | None = dataclasses.field(
+        default=None,
+        metadata={"help": "controller of a run folder (1: open loop, 2: feedback); none: fittest"},
+    )
+
+
 def load_any(path: str | Path, run: int | None = None, controller: int | None = None) -> Champion:
     """A champion from a champion file or a run folder (the best of ``run``/``controller``).
 
