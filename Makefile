@@ -2,13 +2,15 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# extras of pyproject.toml to install: `make install EXTRAS=test,tools` adds TensorBoard, Jupyter
+EXTRAS ?= test
 
 .PHONY: install test lint format smoke bench
 
 install:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
-	$(BIN)/python -m pip install -e '.[test]'
+	$(BIN)/python -m pip install -e '.[$(EXTRAS)]'
 
 lint:
 	$(BIN)/ruff check .

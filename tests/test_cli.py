@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -103,3 +105,13 @@ def test_every_config_field_has_help() -> None:
     missing = [k for k, s in C.settings().items() if not s.help]
     assert not missing
     assert all(f.metadata.get("help") for f in dataclasses.fields(C.TrainConfig))
+
+
+def test_entry_points_are_the_commands() -> None:
+    root = Path(__file__).resolve().parent.parent
+    scripts = tomllib.loads((root / "pyproject.toml").read_text())["project"]["scripts"]
+    assert set(scripts) == {m.main.command.script for m in COMMANDS}
+    for name, target in scripts.items():
+        module, _, func = target.partition(":")
+        main = getattr(importlib.import_module(module), func)
+        assert main.command.script == name
