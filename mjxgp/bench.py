@@ -151,7 +151,7 @@ def run_population(cfg: BenchConfig) -> Any:
     a run folder gives the population of its newest checkpoint; a run's best.jsonl gives the
     best individual of every generation (the controllers selection kept), parsed from their
     infix text."""
-    from mjxgp.analysis.runs import load_config, read_jsonl, restore_state
+    from mjxgp.runfolder import load_config, read_jsonl, restore
 
     src = Path(cfg.population_from)
     if src.suffix == ".jsonl":
@@ -165,7 +165,7 @@ def run_population(cfg: BenchConfig) -> Any:
         run_cfg = load_config(src)
         if 1 not in run_cfg.controllers:
             raise ValueError(f"population_from: {src} evolved no controller 1 (open loop)")
-        got = restore_state(src, run_cfg)
+        got = restore(src, run_cfg)
         if got is None:
             raise ValueError(f"population_from: {src} has no usable checkpoint")
         ci = run_cfg.controllers.index(1)

@@ -28,6 +28,7 @@ from typing import Any
 import jax
 
 from mjxgp import archive
+from mjxgp.evolve import EvolveConfig
 from mjxgp.gp import GPConfig
 from mjxgp.sim import Scenario, SimConfig
 
@@ -44,6 +45,10 @@ RESUMABLE_OVERRIDES = ("generations", "checkpoint_every")
 # Settings of one command, not of the run: a resumed command sets its own (the next job may
 # have another wall-time limit or cache folder) instead of inheriting them from config.json.
 COMMAND_SETTINGS = ("budget_s", "jax_cache_dir")
+
+# The entry of a stored config.json that is a record, not a setting: the physics the run was
+# evolved with (written and checked by mjxgp.runfolder).
+PHYSICS_RECORD = "physics"
 
 
 class ConfigError(ValueError):
@@ -129,6 +134,21 @@ class TrainConfig:
 
 # Leaf-less pytree: a config passes through jit and vmap as static structure.
 jax.tree_util.register_static(TrainConfig)
+
+
+def evolve_config(cfg: TrainConfig) -> EvolveConfig:
+    """The part of ``cfg`` that one generation computes with (the evolution's own config)."""
+    return EvolveConfig(
+        gp=cfg.gp,
+        population=cfg.population,
+        runs=cfg.runs,
+        first_run=cfg.first_run,
+        controllers=cfg.controllers,
+        n_stages=cfg.n_stages,
+        init_redraws=cfg.init_redraws,
+        init_pool=cfg.init_pool,
+        robust=cfg.sim.robust,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -375,6 +395,7 @@ def parse_stored(text: str, where: str) -> TrainConfig:
         raise ConfigError(f"{where}: {why}") from None
     if not isinstance(tree, dict):
         raise ConfigError(f"{where}: not a table of settings (got {type(tree).__name__})")
+    tree = {k: v for k, v in tree.items() if k != PHYSICS_RECORD}
     try:
         return from_dict(tree)
     except ConfigError as e:

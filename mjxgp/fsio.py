@@ -9,7 +9,7 @@ clears it.
 Fault injection, for tests only: ``MJXGP_FAULT=<point>`` makes :func:`fault` end the process
 at once (``os._exit(FAULT_EXIT)``, as abrupt as a kill -9) the first time that point is
 reached. Points: ``write:<file name>`` (a temporary file half written), and those named by
-:mod:`mjxgp.train` (``log:<g>``, ``save:<g>``).
+:mod:`mjxgp.runfolder` (``log:<g>``, ``save:<g>``).
 """
 
 from __future__ import annotations

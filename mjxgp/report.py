@@ -24,8 +24,9 @@ from mjxgp import fsio
 from mjxgp.analysis import checks, figures, plausibility, replay
 from mjxgp.analysis import video as vid
 from mjxgp.analysis.replay import Replay
-from mjxgp.analysis.runs import Run, Solution, best_table, load_config, load_run, seed_solutions
+from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.config import ConfigError, coerce
+from mjxgp.runfolder import load_config
 from mjxgp.sim import SCENARIOS
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
 
@@ -122,6 +123,7 @@ def build_report(
         + (" (shortened by replay_s)" if scenario != cfg.scenario else "")
         + "; forward = +x, lateral = +y (left), metres (the paper's Delta_z and Delta_x).",
         "",
+        *([f"**Physics warning**: {run.physics_note}.", ""] if run.physics_note else []),
         "## Best individuals",
         "",
         best_table(tuple(sols)),

@@ -1,26 +1,10 @@
 """Main command: ``python -m mjxgp.train exp=<name> [key=value ...]`` or ``resume=<run folder>``
 (or ``resume=<archive.tar.gz>``, see :mod:`mjxgp.archive`).
 
-All I/O lives here; the evolution itself is the pure :func:`mjxgp.evolve.step`.
-
-Run folder layout::
-
-    .mjxgp-run           marker of a run folder (``overwrite=true`` replaces only those)
-    config.json          resolved TrainConfig (``resume=`` reads it back)
-    checkpoints/<g>/     orbax: state = EvolutionState at generation g (population g, not yet
-                         evaluated, the key that varies it, the evaluation of population g - 1
-                         and the champion of generations < g), meta = JSON with a digest
-    best.jsonl           per generation and (run, controller): the best individual, infix + tokens
-    metrics.jsonl        per generation and (run, controller): the logged statistics
-    tb/run<r>_c<c>/      tensorboardX event files
-    summary.json         the best individual of each (run, controller) over the evaluated
-                         generations, and whether the run finished (``finished``)
-
-A checkpoint is written after the logs of its generations (event files fsynced), so on resume
-the logs are cut back to the checkpoint and the rerun generations are logged again, once; the
-event files get a purge step, so TensorBoard hides what is rewritten. Every file but the event
-files is written through :mod:`mjxgp.fsio` (temporary file, fsync, rename): a kill at any
-instant leaves the old or the new version of each file.
+The command's own I/O (console lines, signals, exit status) lives here; the run folder it
+writes (layout, config.json with the physics record, checkpoints, logs, summary) is
+:mod:`mjxgp.runfolder`'s; the evolution itself is the pure :func:`mjxgp.evolve.step` on
+:func:`mjxgp.config.evolve_config`'s part of the settings.
 
 Exit status: 0 the run finished; 2 bad settings or a bad archive (nothing was started);
 75 (EX_TEMPFAIL) stopped at ``budget_s`` with a checkpoint, not finished: resume it;
@@ -30,38 +14,29 @@ Exit status: 0 the run finished; 2 bad settings or a bad archive (nothing was st
 from __future__ import annotations
 
 import dataclasses
-import datetime as dt
 import functools
-import hashlib
-import io
-import json
 import math
-import os
-import shutil
 import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 
 from mjxgp import config as C
-from mjxgp import fsio
+from mjxgp import fsio, runfolder
 from mjxgp.config import ConfigError, TrainConfig
 
 MakeEvaluate = Callable[[TrainConfig], Any]
 """``cfg -> evaluate_fn``, the seam where tests inject a fake simulator."""
 
-CHECKPOINT_DIR = "checkpoints"
-RUN_MARKER = ".mjxgp-run"  # written into every run folder this project creates
 EXIT_FINISHED = 0
 EXIT_BAD_SETTINGS = 2
 EXIT_RESUME = 75  # EX_TEMPFAIL of sysexits.h: "try again", here "resume me"
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports for Ctrl-C
-MAX_TO_KEEP = 3  # more than one, so a corrupt last checkpoint can fall back to the previous
 
 
 def default_evaluator(cfg: TrainConfig) -> Any:
@@ -92,168 +67,9 @@ def _feasibility(scenario: Any, sim: Any, gp_cfg: Any) -> Any:
     return make_feasibility_check(scenario, sim, gp_cfg)
 
 
-def seed_programs(cfg: TrainConfig) -> Any:
-    """Programs[n_seeds, 4, L]: the hand-tuned gait and its variants, or None if n_seeds = 0."""
-    if cfg.n_seeds == 0:
-        return None
-    from mjxgp import gp
-    from mjxgp.sim.gait import seed_texts
-
-    texts = seed_texts(cfg.n_seeds)
-    inds = [gp.parse_individual(list(t), cfg.gp) for t in texts]
-    return jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *inds)
-
-
 # --------------------------------------------------------------------------------------------
-# Output folder and checkpoints
+# Progress lines
 # --------------------------------------------------------------------------------------------
-
-
-def default_out(cfg: TrainConfig) -> Path:
-    """``runs/<exp>/<UTC timestamp>``; a numeric suffix if two commands start the same second."""
-    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
-    base = Path("runs") / cfg.exp / stamp
-    out, i = base, 1
-    while out.exists():
-        out, i = base.with_name(f"{stamp}-{i}"), i + 1
-    return out
-
-
-def state_digest(tree: Any) -> str:
-    """sha256 over every leaf's shape, dtype and bytes, in tree order."""
-    h = hashlib.sha256()
-    for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-        a = np.ascontiguousarray(np.asarray(leaf))
-        h.update(f"{jax.tree_util.keystr(path)}:{a.dtype}:{a.shape};".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def _manager(folder: Path, writable: bool = True) -> Any:
-    """Orbax manager of ``folder/checkpoints``. Only the writer may delete unfinished saves
-    (a kill -9 leaves them): a reader must not touch a save in flight of a live run."""
-    import orbax.checkpoint as ocp
-
-    extra: dict[str, Any] = {}
-    if jax.process_count() > 1:
-        # each process owns its run folder (see process_share): no cross-host barriers; orbax
-        # then leaves creating the folder to us
-        k = jax.process_index()
-        extra["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
-            primary_host=k, active_processes={k}, barrier_sync_key_prefix=f"process{k}"
-        )
-        if writable:
-            (folder / CHECKPOINT_DIR).mkdir(parents=True, exist_ok=True)
-    options = ocp.CheckpointManagerOptions(
-        max_to_keep=MAX_TO_KEEP,
-        create=writable and not extra,
-        cleanup_tmp_directories=writable,
-        read_only=not writable,
-        **extra,
-    )
-    return ocp.CheckpointManager((folder / CHECKPOINT_DIR).absolute(), options=options)
-
-
-def abstract_like(tree: Any) -> Any:
-    """ShapeDtypeStructs of ``tree`` on this process's first device: what a restore targets."""
-    sharding = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), tree)
-
-
-def restore_latest(
-    folder: Path,
-    like: Any,
-    check: Callable[[Any], None] | None = None,
-    *,
-    quarantine: bool = False,
-) -> tuple[Any, dict[str, Any]] | None:
-    """Newest checkpoint of ``folder`` that restores and matches its digest, else None.
-
-    ``like`` is the state tree (arrays or ShapeDtypeStructs) it must match, ``check`` an extra
-    test of the restored tree that raises if it is unusable. Bad checkpoints (unreadable,
-    wrong shapes, digest mismatch) are reported and skipped. Read-only unless ``quarantine``
-    (the resuming writer): then bad ones move to ``corrupt/`` so their steps can be rewritten,
-    and unfinished saves are cleaned up.
-    """
-    import orbax.checkpoint as ocp
-
-    if not (folder / CHECKPOINT_DIR).is_dir():
-        return None
-    mngr = _manager(folder, writable=quarantine)
-    found = None
-    bad = []
-    for s in sorted(mngr.all_steps(), reverse=True):
-        try:
-            got = mngr.restore(
-                s,
-                args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(abstract_like(like)), meta=ocp.args.JsonRestore()
-                ),
-            )
-            tree, meta = got["state"], dict(got["meta"])
-            digest = state_digest(tree)
-            if meta.get("digest") != digest or int(meta.get("generation", -1)) != s:
-                raise ValueError("digest or generation does not match the metadata")
-            if check is not None:
-                check(tree)
-            found = (tree, meta)
-            break
-        except Exception as e:  # any failure means this step is unusable
-            # one line: tensorstore's errors run to several hundred characters over many lines
-            why = " ".join(str(e).split())
-            why = why if len(why) <= 160 else why[:157] + "..."
-            then = "set aside in corrupt/" if quarantine else "skipped"
-            print(
-                f"checkpoint {s}: unusable ({type(e).__name__}: {why}); {then}, "
-                "trying the previous one"
-            )
-            bad.append(s)
-    mngr.close()
-    for s in bad if quarantine else ():
-        dest = folder / "corrupt" / f"{s}-{int(time.time())}"
-        dest.parent.mkdir(exist_ok=True)
-        shutil.move(str(folder / CHECKPOINT_DIR / str(s)), dest)
-    return found
-
-
-def check_programs(tree: dict[str, Any], cfg: TrainConfig) -> None:
-    """Raise ValueError unless the checkpoint's programs are well-formed GP programs."""
-    from mjxgp import gp
-
-    for part in ("programs", "champion"):
-        p = tree[part]["programs"] if part == "champion" else tree[part]
-        ops, consts = (np.asarray(p[k]) for k in ("ops", "consts"))
-        length = ops.shape[-1]
-        gp.validate(gp.Programs(ops.reshape(-1, length), consts.reshape(-1, length)), cfg.gp)
-
-
-def _truncate_jsonl(path: Path, generation: int) -> None:
-    """Keep only the records of generations before ``generation`` (atomically: a kill here
-    leaves the whole old file)."""
-    if not path.exists():
-        return
-    keep = []
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line)["generation"] < generation:
-                keep.append(line)
-        except (json.JSONDecodeError, KeyError, TypeError):
-            continue  # a line cut by a kill (before writes were atomic) or foreign
-    fsio.atomic_write_text(path, "".join(k + "\n" for k in keep))
-
-
-# --------------------------------------------------------------------------------------------
-# Logging
-# --------------------------------------------------------------------------------------------
-
-
-def _individual(programs: Any, r: int, c: int) -> dict[str, Any]:
-    from mjxgp import gp
-
-    ops = np.asarray(programs.ops[r, c])
-    consts = np.asarray(programs.consts[r, c])
-    infix = [gp.to_infix(gp.Programs(ops[k], consts[k])) for k in range(ops.shape[0])]
-    return {"infix": infix, "ops": ops.tolist(), "consts": consts.tolist()}
 
 
 def _fmt_time(s: float) -> str:
@@ -262,119 +78,6 @@ def _fmt_time(s: float) -> str:
     s = int(round(s))
     h, rem = divmod(s, 3600)
     return f"{h}h{rem // 60:02d}m{rem % 60:02d}s" if h else f"{rem // 60}m{rem % 60:02d}s"
-
-
-class EventFile:
-    """A TensorBoard event file written synchronously: when :meth:`flush` returns, every scalar
-    added is on disk (fsynced). tensorboardX's SummaryWriter queues events to a writer thread
-    that its flush does not wait for, so its events could lag a committed checkpoint.
-
-    Opens with a purge step (a SessionLog START at ``purge_step``): TensorBoard then hides the
-    events of the folder's earlier files at steps >= ``purge_step``, which a resume rewrites.
-    """
-
-    def __init__(self, logdir: Path, purge_step: int) -> None:
-        from tensorboardX.event_file_writer import EventsWriter
-        from tensorboardX.proto.event_pb2 import Event, SessionLog
-
-        logdir.mkdir(parents=True, exist_ok=True)
-        # unique per command and in time order by name (TensorBoard reads files sorted by name):
-        # EventsWriter names files by the second, and two commands in one second would
-        # otherwise truncate each other's file
-        self._w = EventsWriter(str(logdir / "events"), f".{time.time_ns()}.{os.getpid()}")
-        start = SessionLog(status=SessionLog.START)
-        self._w.write_event(Event(wall_time=time.time(), step=purge_step, session_log=start))
-
-    def add_scalar(self, tag: str, value: float, step: int) -> None:
-        from tensorboardX.proto.event_pb2 import Event
-        from tensorboardX.summary import scalar
-
-        self._w.write_event(Event(wall_time=time.time(), step=step, summary=scalar(tag, value)))
-
-    def flush(self) -> None:
-        self._w.flush()  # file flush and fsync
-
-    def close(self) -> None:
-        self._w.flush()
-        self._w.close()
-
-
-class _Logs:
-    """Event files, JSON lines and the progress line of one command."""
-
-    def __init__(self, cfg: TrainConfig, folder: Path, start: int, init: Any) -> None:
-        self.cfg, self.folder, self.init = cfg, folder, init
-        # replays repeat stored fitnesses bit for bit only on the same kind of device
-        self.device = jax.local_devices()[0].device_kind
-        for name in ("best.jsonl", "metrics.jsonl"):
-            _truncate_jsonl(folder / name, start)
-        # purge from `start` always, 0 included: a resume with no usable checkpoint rewrites
-        # generation 0, whose old events must not show twice
-        self.writers = {
-            (r, c): EventFile(folder / "tb" / f"run{cfg.first_run + r}_c{c}", start)
-            for r in range(cfg.runs)
-            for c in cfg.controllers
-        }
-
-    def generation(self, m: Any, seconds: float, evals_per_s: float) -> None:
-        cfg = self.cfg
-        m = jax.tree.map(np.asarray, m)
-        g = int(m.generation)
-        # each file gets one atomic append per generation: a kill never leaves a cut line
-        fb, fm = io.StringIO(), io.StringIO()
-        for r in range(cfg.runs):
-            for ci, c in enumerate(cfg.controllers):
-                run = cfg.first_run + r
-                stats = {
-                    "best_fitness": float(m.best[r, ci]),
-                    "mean_fitness": float(m.mean[r, ci]),
-                    "median_fitness": float(m.median[r, ci]),
-                    "best_forward_m": float(np.mean(m.best_forward[r, ci])),
-                    "best_lateral_m": float(np.mean(m.best_lateral[r, ci])),
-                    "fall_rate": float(m.fall_rate[r, ci]),
-                    "nan_rate": float(m.nan_rate[r, ci]),
-                    "mean_program_length": float(m.mean_length[r, ci]),
-                    "evaluations_per_s": evals_per_s,
-                }
-                if m.variation is not None:  # gp.VariationStats: what the limits rejected
-                    stats.update(
-                        {
-                            f"variation_{f.name}": float(getattr(m.variation, f.name)[r, ci])
-                            for f in dataclasses.fields(m.variation)
-                        }
-                    )
-                w = self.writers[(r, c)]
-                for k, v in stats.items():
-                    w.add_scalar(k, v, g)
-                head = {"generation": g, "run": run, "controller": c}
-                rec = {**head, **stats, "seconds": seconds, "device": self.device}
-                if g == 0:  # how generation 0 was made feasible (evolve.InitStats)
-                    rec.update(
-                        {
-                            f"init_{f.name}": np.asarray(getattr(self.init, f.name))[r, ci].item()
-                            for f in dataclasses.fields(self.init)
-                        }
-                    )
-                fm.write(json.dumps(rec) + "\n")
-                best = {
-                    **head,
-                    "fitness": float(m.best[r, ci]),
-                    "index": int(m.best_index[r, ci]),
-                    "forward_m": m.best_forward[r, ci].tolist(),
-                    "lateral_m": m.best_lateral[r, ci].tolist(),
-                    "fell": m.best_fell[r, ci].tolist(),
-                    **_individual(m.best_programs, r, ci),
-                }
-                fb.write(json.dumps(best) + "\n")
-        fsio.atomic_append_text(self.folder / "best.jsonl", fb.getvalue())
-        fsio.atomic_append_text(self.folder / "metrics.jsonl", fm.getvalue())
-        for w in self.writers.values():  # on disk before the checkpoint of this generation
-            w.flush()
-        fsio.fault(f"log:{g}")  # logs ahead of the checkpoints, as a kill here leaves them
-
-    def close(self) -> None:
-        for w in self.writers.values():
-            w.close()
 
 
 def init_line(cfg: TrainConfig, stats: Any, seconds: float) -> str:
@@ -404,36 +107,9 @@ def progress_line(cfg: TrainConfig, m: Any, g: int, elapsed: float, eta: float, 
     return " | ".join(parts)
 
 
-def write_summary(cfg: TrainConfig, folder: Path, state: Any, extra: dict[str, Any]) -> None:
-    """summary.json: per (run, controller), the best individual over all evaluated generations."""
-    ch = jax.tree.map(np.asarray, state.champion)
-    best = []
-    for r in range(cfg.runs):
-        for ci, c in enumerate(cfg.controllers):
-            best.append(
-                {
-                    "run": cfg.first_run + r,
-                    "controller": c,
-                    "fitness": float(ch.fitness[r, ci]),
-                    "generation": int(ch.generation[r, ci]),
-                    "forward_m": ch.forward[r, ci].tolist(),
-                    "lateral_m": ch.lateral[r, ci].tolist(),
-                    "fell": ch.fell[r, ci].tolist(),
-                    **_individual(ch.programs, r, ci),
-                }
-            )
-    doc = {"exp": cfg.exp, "generations": int(state.generation), "best": best, **extra}
-    fsio.atomic_write_text(folder / "summary.json", json.dumps(doc, indent=1))
-
-
 # --------------------------------------------------------------------------------------------
 # The command
 # --------------------------------------------------------------------------------------------
-
-
-def is_run_folder(folder: Path) -> bool:
-    """Whether ``folder`` is a run folder this project made (it holds :data:`RUN_MARKER`)."""
-    return (folder / RUN_MARKER).is_file()
 
 
 def prepare_folder(cfg: TrainConfig) -> TrainConfig:
@@ -447,7 +123,7 @@ def prepare_folder(cfg: TrainConfig) -> TrainConfig:
         if why:
             raise ConfigError(f"{key}: cannot write into {folder}: {why}")
         return cfg
-    out = Path(cfg.out) if cfg.out else default_out(cfg)
+    out = Path(cfg.out) if cfg.out else runfolder.default_out(cfg.exp)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"out: {out} is a file, not a folder")
     why = fsio.unwritable(out)
@@ -458,9 +134,9 @@ def prepare_folder(cfg: TrainConfig) -> TrainConfig:
             raise ConfigError(
                 f"out: {out} exists; choose another out=, resume={out} or overwrite=true"
             )
-        if not is_run_folder(out):
+        if not runfolder.is_run_folder(out):
             raise ConfigError(
-                f"out: {out} is not a run folder of this project (no {RUN_MARKER}); "
+                f"out: {out} is not a run folder of this project (no {runfolder.RUN_MARKER}); "
                 "overwrite=true replaces only run folders: choose another out="
             )
         here = Path.cwd().resolve()
@@ -469,54 +145,34 @@ def prepare_folder(cfg: TrainConfig) -> TrainConfig:
     return dataclasses.replace(cfg, out=str(out))
 
 
-def checkpointed_generations(source: Path) -> int:
-    """The newest committed checkpoint step of a run folder or run archive (0: none).
-
-    By folder name only (nothing restored): what a resume may at most start from."""
-    from mjxgp import archive
-
-    if archive.is_archive(source) or source.is_file():
-        _, members = archive.inspect(source)
-        parts = [PurePosixPath(m.name).parts for m in members if m.isdir()]
-        names = [p[2] for p in parts if len(p) == 3 and p[1] == CHECKPOINT_DIR]
-    else:
-        d = source / CHECKPOINT_DIR
-        names = [p.name for p in d.iterdir() if p.is_dir()] if d.is_dir() else []
-    return max((int(n) for n in names if n.isdigit()), default=0)
-
-
 def check_resume(cfg: TrainConfig) -> None:
-    """Refuse a resume whose settings contradict its checkpoints (ConfigError naming the key).
+    """Refuse a resume whose settings contradict its checkpoints, or whose physics (model file,
+    solver options) differs from the run's (ConfigError naming the key); warn if the run did
+    not record its physics.
 
     Call before :func:`unpack_resume`, so a refused archive is not unpacked."""
     if cfg.resume is None:
         return
     from mjxgp import archive
 
+    source = Path(cfg.resume)
     try:
-        done = checkpointed_generations(Path(cfg.resume))
+        done = runfolder.checkpointed_generations(source)
+        note, differs = runfolder.physics_note(source, cfg)
     except archive.ArchiveError as e:
         raise ConfigError(f"resume: {e}") from None
+    if differs:
+        raise ConfigError(
+            f"resume: {note}; the rest of the run would evolve under other physics: resume "
+            "with the model file and sim settings it was made with, or start a new run"
+        )
+    if note:
+        runfolder.warn(note)
     if cfg.generations < done:
         raise ConfigError(
             f"generations: {cfg.generations} is fewer than the {done} already done "
             f"(checkpoint {done} of {cfg.resume}); give generations >= {done}"
         )
-
-
-def claim_folder(cfg: TrainConfig) -> None:
-    """Make ``cfg.out`` this run's folder: create it (or, with ``overwrite=true``, replace the
-    run folder there) and mark it; a resumed folder loses the litter of killed writes.
-    Raises ConfigError if it is another non-empty folder (see :func:`prepare_folder`)."""
-    folder = Path(cfg.out)
-    if cfg.resume is None and folder.is_dir() and any(folder.iterdir()):
-        if not (cfg.overwrite and is_run_folder(folder)):  # checked again: it may have changed
-            raise ConfigError(f"out: {folder} is not empty and not a run folder to replace")
-        shutil.rmtree(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    fsio.remove_temporaries(folder)
-    if not is_run_folder(folder):  # new, or made before the marker existed (it has config.json)
-        fsio.atomic_write_text(folder / RUN_MARKER, "mjxgp run folder (see mjxgp/train.py)\n")
 
 
 def process_share(cfg: TrainConfig, index: int, count: int) -> TrainConfig:
@@ -571,49 +227,45 @@ def run(
     A KeyboardInterrupt (Ctrl-C, SIGTERM) lets a pending checkpoint finish, then re-raises.
     """
     started = time.perf_counter() if started is None else started
-    import orbax.checkpoint as ocp
-
     from mjxgp import evolve
 
     folder = Path(cfg.out)
-    claim_folder(cfg)
-    # on resume generations / checkpoint_every may have changed: keep the file current (and
-    # leave it alone when unchanged: no write, no window for a kill)
-    text = json.dumps(C.to_dict(C.run_settings(cfg)), indent=1) + "\n"
-    path = folder / "config.json"
-    if not path.is_file() or path.read_text() != text:
-        fsio.atomic_write_text(path, text)
-
-    evaluate_fn = make_evaluate(cfg)
-    t0 = time.perf_counter()
-    state, init_stats = evolve.jit_init(
-        cfg, evolve.initial_key(cfg), seed_programs(cfg), default_feasibility(cfg)
+    runfolder.claim_folder(cfg)
+    # a new run records the physics it evolves with; a resume keeps the record it has (the
+    # resume was refused if it differs, see check_resume), or the lack of one. On resume
+    # generations / checkpoint_every may have changed: config.json is kept current
+    physics = (
+        runfolder.physics_record(cfg.sim)
+        if cfg.resume is None
+        else runfolder.recorded_physics(folder)
     )
-    init_stats = jax.tree.map(np.asarray, init_stats)
-    init_note = init_line(cfg, init_stats, time.perf_counter() - t0)
-    start, elapsed0 = 0, 0.0
+    runfolder.write_config(folder, cfg, physics)
+
+    ec = C.evolve_config(cfg)
+    evaluate_fn = make_evaluate(cfg)
+    state, start, elapsed0, init_stats = None, 0, 0.0, None
     if cfg.resume is not None:
-        got = restore_latest(
-            folder,
-            evolve.to_tree(state),
-            functools.partial(check_programs, cfg=cfg),
-            quarantine=True,
-        )
+        got = runfolder.restore(folder, cfg, quarantine=True)
         if got is None:
             print(f"{folder}: no usable checkpoint; starting from generation 0")
         else:
             tree, meta = got
             # via numpy: uncommitted arrays like a fresh state's, so the compiled step is reused
             tree = jax.tree.map(lambda x: jax.numpy.asarray(np.asarray(x)), tree)
-            state = evolve.from_tree(tree, state)
+            state = evolve.from_tree(tree, runfolder.state_like(cfg))
             start, elapsed0 = int(meta["generation"]), float(meta.get("elapsed_s", 0.0))
             print(f"{folder}: resuming at generation {start}")
+    if state is None:  # generation 0, made feasible (the redraws run the physics)
+        t0 = time.perf_counter()
+        seeds = evolve.seed_programs(cfg.n_seeds, cfg.gp)
+        key = evolve.initial_key(cfg.seed)
+        state, init_stats = evolve.jit_init(ec, key, seeds, default_feasibility(cfg))
+        init_stats = jax.tree.map(np.asarray, init_stats)
+        print(init_line(cfg, init_stats, time.perf_counter() - t0), flush=True)
 
     n_eval = cfg.runs * len(cfg.controllers) * cfg.population
-    logs = _Logs(cfg, folder, start, init_stats)
-    if start == 0:
-        print(init_note, flush=True)
-    mngr = _manager(folder)
+    logs = runfolder.Logs(cfg, folder, start, init_stats)
+    ckpt = runfolder.CheckpointWriter(folder)
     t_begin = time.perf_counter()
     times: list[float] = []
     laps: list[float] = []  # whole generations (step, logs, checkpoint): what budget_s meters
@@ -622,27 +274,13 @@ def run(
 
     def save(done: int, elapsed: float) -> None:
         nonlocal saved
-        tree = jax.tree.map(np.asarray, evolve.to_tree(state))
-        meta = {
-            "generation": done,
-            "digest": state_digest(tree),
-            "elapsed_s": elapsed,
-            "time": dt.datetime.now(dt.UTC).isoformat(),
-            "jax": jax.__version__,
-        }
-        mngr.save(
-            done,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardSave(tree), meta=ocp.args.JsonSave(meta)
-            ),
-        )
-        fsio.fault(f"save:{done}")  # a kill while orbax writes checkpoint `done` in the background
+        ckpt.save(done, state, elapsed)
         saved = done
 
     try:
         if start < cfg.generations:
             t0 = time.perf_counter()
-            evolve.compile_step(state, evaluate_fn, cfg)
+            evolve.compile_step(state, evaluate_fn, ec)
             compile_note = f"compile {time.perf_counter() - t0:.1f} s"
         for g in range(start, cfg.generations):
             spent = time.perf_counter() - started
@@ -654,7 +292,7 @@ def run(
                 )
                 break
             t0 = time.perf_counter()
-            state, metrics = evolve.jit_step(state, evaluate_fn, cfg)
+            state, metrics = evolve.jit_step(state, evaluate_fn, ec)
             jax.block_until_ready(state)
             dt_s = time.perf_counter() - t0
             times.append(dt_s)
@@ -674,8 +312,8 @@ def run(
         elapsed = elapsed0 + time.perf_counter() - t_begin
         if done > saved:  # stopped at the budget between checkpoint_every generations
             save(done, elapsed)
-        mngr.wait_until_finished()
-        write_summary(
+        ckpt.wait()
+        runfolder.write_summary(
             cfg,
             folder,
             state,
@@ -686,8 +324,7 @@ def run(
             },
         )
     finally:
-        mngr.wait_until_finished()  # never leave a half-written checkpoint behind
-        mngr.close()
+        ckpt.close()  # never leave a half-written checkpoint behind
         logs.close()
     return state
 

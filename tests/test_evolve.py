@@ -13,14 +13,16 @@ import pytest
 from mjxgp import config as C
 from mjxgp import evolve
 from mjxgp.evolve.testing import fake_evaluator
-from mjxgp.train import seed_programs
 
-# Same core config as tests/test_train*.py, so compiled steps are shared within the session.
-BASE = C.load_config(["exp=smoke"])
+# Same evolution config as tests/test_train*.py, so compiled steps are shared in the session.
+SMOKE = C.load_config(["exp=smoke"])
+BASE = C.evolve_config(SMOKE)
+SEEDS = evolve.seed_programs(SMOKE.n_seeds, SMOKE.gp)
+KEY = evolve.initial_key(SMOKE.seed)
 
 
-def _run(cfg: C.TrainConfig, generations: int) -> tuple[evolve.EvolutionState, list]:
-    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
+def _run(cfg: evolve.EvolveConfig, generations: int) -> tuple[evolve.EvolutionState, list]:
+    state = evolve.jit_init(cfg, KEY, SEEDS)[0]
     ms = []
     for _ in range(generations):
         state, m = evolve.jit_step(state, fake_evaluator(cfg.n_stages), cfg)
@@ -50,11 +52,10 @@ def test_shapes_and_generation(two_gens) -> None:
 
 def test_seeds_come_first() -> None:
     cfg = BASE
-    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
-    seeds = seed_programs(cfg)
+    state = evolve.jit_init(cfg, KEY, SEEDS)[0]
     for r in range(cfg.runs):
         for ci in range(len(cfg.controllers)):
-            np.testing.assert_array_equal(state.programs.ops[r, ci, : cfg.n_seeds], seeds.ops)
+            np.testing.assert_array_equal(state.programs.ops[r, ci, : SMOKE.n_seeds], SEEDS.ops)
 
 
 def test_champion_is_best_so_far(two_gens) -> None:
@@ -99,10 +100,8 @@ def test_one_evaluation_per_generation_and_non_finite_fitness() -> None:
         r = fake_evaluator(1)(programs)
         return dataclasses.replace(r, fitness=r.fitness.at[0].set(jnp.nan))
 
-    state = evolve.jit_init(BASE, evolve.initial_key(BASE), seed_programs(BASE))[0]
-    new, m = jax.jit(evolve.step, static_argnums=(1, 2))(
-        state, counting_nan, evolve.core_config(BASE)
-    )
+    state = evolve.jit_init(BASE, KEY, SEEDS)[0]
+    new, m = jax.jit(evolve.step, static_argnums=(1, 2))(state, counting_nan, BASE)
     n = BASE.runs * len(BASE.controllers) * BASE.population
     assert calls == [(n, 4, BASE.gp.length)]
     # a NaN fitness counts as the floor, for selection and for the statistics
@@ -130,7 +129,7 @@ def _slot_noisy_evaluator():
 
 def test_elite_keeps_its_fitness_and_the_best_never_falls() -> None:
     cfg = BASE
-    state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
+    state = evolve.jit_init(cfg, KEY, SEEDS)[0]
     best = []
     for _ in range(6):
         prev = state
@@ -140,7 +139,7 @@ def test_elite_keeps_its_fitness_and_the_best_never_falls() -> None:
             np.testing.assert_array_equal(state.fitness[..., 0], prev.fitness.max(-1))
     assert np.all(np.diff(np.stack(best), axis=0) >= 0)
     # without keeping the stored evaluation the same loop does fall: the test can fail
-    raw = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
+    raw = evolve.jit_init(cfg, KEY, SEEDS)[0]
     falls = []
     for _ in range(6):
         ev = evolve.evaluate(raw.programs, _slot_noisy_evaluator())
@@ -153,17 +152,17 @@ def test_generation_zero_is_redrawn_until_feasible() -> None:
     from mjxgp.sim import Scenario
     from mjxgp.sim.openloop import make_feasibility_check
 
-    cfg = dataclasses.replace(BASE, population=16, scenario=Scenario(duration_s=5.0))
+    cfg = dataclasses.replace(SMOKE, population=16, scenario=Scenario(duration_s=5.0))
     check = make_feasibility_check(cfg.scenario, cfg.sim, cfg.gp)
-    key = evolve.initial_key(cfg)
-    state, stats = evolve.jit_init(cfg, key, seed_programs(cfg), check)
+    ec, n_seeds = C.evolve_config(cfg), cfg.n_seeds
+    state, stats = evolve.jit_init(ec, KEY, SEEDS, check)
     ok = np.asarray(jax.vmap(jax.vmap(check))(state.programs)).all(-1)  # [R, C, P]
-    random_ok = ok[..., cfg.n_seeds :]
+    random_ok = ok[..., n_seeds:]
     np.testing.assert_allclose(np.asarray(stats.feasible), random_ok.mean(-1), rtol=1e-6)
     assert np.all(random_ok.mean(-1) >= 0.9)
     assert np.all(np.asarray(stats.feasible_before) < 0.9)  # the redraws did the work
     assert np.all(np.asarray(stats.redrawn) > 0) and np.all(np.asarray(stats.rounds) >= 1)
     # deterministic per key, and the seeds are untouched
-    again, _ = evolve.jit_init(cfg, key, seed_programs(cfg), check)
+    again, _ = evolve.jit_init(ec, KEY, SEEDS, check)
     np.testing.assert_array_equal(again.programs.ops, state.programs.ops)
-    np.testing.assert_array_equal(state.programs.ops[0, 0, : cfg.n_seeds], seed_programs(cfg).ops)
+    np.testing.assert_array_equal(state.programs.ops[0, 0, :n_seeds], SEEDS.ops)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from mjxgp import config as C
-from mjxgp import fsio, report, train
+from mjxgp import fsio, report, runfolder, train
 from mjxgp.evolve.testing import make_fake_evaluate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -114,7 +114,8 @@ def test_kills_at_any_point_then_a_bit_identical_finish(
     # 5. the finish equals the uninterrupted run, bit for bit
     assert _main(f"resume={out}") == 0
     assert not any(fsio.is_temporary(p.name) for p in out.iterdir())
-    a, b = train.restore_latest(out, _like(out)), train.restore_latest(full_run, _like(out))
+    cfg = C.load_config([f"resume={out}"])
+    a, b = runfolder.restore(out, cfg), runfolder.restore(full_run, cfg)
     assert a is not None and b is not None
     assert a[1]["generation"] == 3 and a[1]["digest"] == b[1]["digest"]
     assert (out / "best.jsonl").read_text() == (full_run / "best.jsonl").read_text()
@@ -126,14 +127,6 @@ def test_kills_at_any_point_then_a_bit_identical_finish(
         assert [s for s, _ in got["best_fitness"]] == [0, 1, 2]  # each generation once
         for tag in set(want) - {"evaluations_per_s"}:
             assert got[tag] == want[tag], tag
-
-
-def _like(folder: Path):
-    from mjxgp import evolve
-
-    cfg = C.load_config([f"resume={folder}"])
-    state = evolve.jit_init(cfg, evolve.initial_key(cfg), train.seed_programs(cfg))[0]
-    return evolve.to_tree(state)
 
 
 def test_resume_of_a_damaged_config_names_the_file(full_run: Path, tmp_path: Path, capsys):

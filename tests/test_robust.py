@@ -33,7 +33,6 @@ from mjxgp.sim.randomise import (
     perturb_c_model,
 )
 from mjxgp.sim.reference import simulate_stage
-from mjxgp.train import seed_programs
 
 SCENARIO = Scenario(terrains=("flat",), duration_s=0.6)
 STEPS = 30
@@ -238,19 +237,25 @@ ROBUST = C.load_config(["exp=smoke", "sim.robust.enabled=true", "sim.robust.k=2"
 
 
 def _run(cfg: C.TrainConfig, generations: int, state=None):
+    ec = C.evolve_config(cfg)
     if state is None:
-        state = evolve.jit_init(cfg, evolve.initial_key(cfg), seed_programs(cfg))[0]
+        seeds = evolve.seed_programs(cfg.n_seeds, cfg.gp)
+        state = evolve.jit_init(ec, evolve.initial_key(cfg.seed), seeds)[0]
     fake = fake_robust_evaluator(1) if cfg.sim.robust.enabled else fake_evaluator(1)
     states = [state]
     for _ in range(generations):
-        states.append(evolve.jit_step(states[-1], fake, cfg)[0])
+        states.append(evolve.jit_step(states[-1], fake, ec)[0])
     return states
+
+
+def _keys(state: evolve.EvolutionState, cfg: C.TrainConfig):
+    return evolve.evaluation_keys(state, C.evolve_config(cfg))
 
 
 def test_evaluation_keys_fresh_common_and_fixed() -> None:
     s0 = _run(ROBUST, 0)[0]
-    assert evolve.evaluation_keys(s0, BASE) is None
-    keys = np.asarray(evolve.evaluation_keys(s0, ROBUST))
+    assert _keys(s0, BASE) is None
+    keys = np.asarray(_keys(s0, ROBUST))
     assert keys.shape == (ROBUST.runs, len(ROBUST.controllers), ROBUST.population, 2)
     assert np.all(keys == keys[:, :, :1])  # common: one population, the same worlds
     assert len({tuple(k) for k in keys[:, :, 0].reshape(-1, 2)}) == 4  # per run and controller
@@ -260,19 +265,17 @@ def test_evaluation_keys_fresh_common_and_fixed() -> None:
             ROBUST.sim, robust=dataclasses.replace(ROBUST.sim.robust, common=False)
         ),
     )
-    own = np.asarray(evolve.evaluation_keys(s0, apart)).reshape(-1, 2)
+    own = np.asarray(_keys(s0, apart)).reshape(-1, 2)
     assert len({tuple(k) for k in own}) == own.shape[0]
     s1 = dataclasses.replace(s0, keys=jax.vmap(jax.vmap(lambda k: jax.random.split(k)[1]))(s0.keys))
-    assert not np.array_equal(evolve.evaluation_keys(s1, ROBUST), keys)  # fresh each generation
+    assert not np.array_equal(_keys(s1, ROBUST), keys)  # fresh each generation
     fixed = dataclasses.replace(
         ROBUST,
         sim=dataclasses.replace(
             ROBUST.sim, robust=dataclasses.replace(ROBUST.sim.robust, fresh=False)
         ),
     )
-    np.testing.assert_array_equal(
-        evolve.evaluation_keys(s1, fixed), evolve.evaluation_keys(s0, fixed)
-    )
+    np.testing.assert_array_equal(_keys(s1, fixed), _keys(s0, fixed))
 
 
 def test_robust_step_keeps_the_variation_keys_and_resumes_exactly() -> None:

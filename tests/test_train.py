@@ -13,7 +13,7 @@ import orbax.checkpoint as ocp
 import pytest
 
 from mjxgp import config as C
-from mjxgp import evolve, train
+from mjxgp import evolve, runfolder, train
 from mjxgp.evolve.testing import make_fake_evaluate
 
 # exp=smoke shapes, as in tests/test_evolve.py: the compiled step is shared.
@@ -50,10 +50,10 @@ def full_run(tmp_path_factory) -> Path:
 
 
 def test_outputs_exist_and_load(full_run: Path) -> None:
-    cfg = C.from_dict(json.loads((full_run / "config.json").read_text()))
+    cfg = runfolder.load_config(full_run)
     assert cfg.generations == 3 and cfg.out == str(full_run)
     tree, meta = _load_state(full_run)
-    assert meta["generation"] == 3 and meta["digest"] == train.state_digest(tree)
+    assert meta["generation"] == 3 and meta["digest"] == runfolder.state_digest(tree)
     assert np.asarray(tree["generation"]) == 3
     assert tree["programs"]["ops"].shape == (2, 2, 8, 4, cfg.gp.length)
 
@@ -146,10 +146,7 @@ def test_corrupt_last_checkpoint_falls_back(full_run: Path, tmp_path: Path, caps
     cfg_path.write_text(cfg_path.read_text().replace(str(full_run), str(out)))
     # a reader (analysis) falls back too, but moves and deletes nothing
     cfg = C.load_config([f"resume={out}"])
-    like = evolve.to_tree(
-        evolve.jit_init(cfg, evolve.initial_key(cfg), train.seed_programs(cfg))[0]
-    )
-    _, meta = train.restore_latest(out, like)
+    _, meta = runfolder.restore(out, cfg)
     assert meta["generation"] == 2
     assert (out / "checkpoints" / "3").exists() and not (out / "corrupt").exists()
     assert train.main([f"resume={out}"], make_evaluate=make_fake_evaluate) == 0
@@ -196,7 +193,7 @@ def test_existing_folder_is_not_overwritten(full_run: Path, tmp_path: Path, caps
     assert "not a run folder" in err and str(out) in err
     assert (out / "keep.txt").read_text() == "mine"
     shutil.copytree(full_run, out, dirs_exist_ok=True)  # now a run folder (with its marker)
-    assert (out / train.RUN_MARKER).is_file()
+    assert (out / runfolder.RUN_MARKER).is_file()
     assert _main(f"out={out}", "generations=1", "overwrite=true") == 0
     assert not (out / "keep.txt").exists() and (out / "summary.json").exists()
 

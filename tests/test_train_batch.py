@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from mjxgp import archive, train
+from mjxgp import archive, runfolder, train
 from mjxgp import config as C
 from mjxgp.config import ConfigError
 from mjxgp.evolve.testing import make_fake_evaluate
@@ -34,12 +34,7 @@ def _steps(folder: Path) -> list[str]:
 def _latest(folder: Path) -> tuple[dict, dict]:
     """(tree, meta) of the newest checkpoint, restored and digest-checked like a resume."""
     cfg = C.load_config([f"resume={folder}"])
-    from mjxgp import evolve
-
-    # jit_init returns (state, init stats): the state is what a checkpoint holds
-    state = evolve.jit_init(cfg, evolve.initial_key(cfg), train.seed_programs(cfg))[0]
-    like = evolve.to_tree(state)
-    got = train.restore_latest(folder, like)
+    got = runfolder.restore(folder, cfg)
     assert got is not None
     return got
 
@@ -60,7 +55,7 @@ def _assert_same_run(a: Path, b: Path) -> None:
     ta, ma = _latest(a)
     tb, mb = _latest(b)
     assert ma["generation"] == mb["generation"] and ma["digest"] == mb["digest"]
-    assert train.state_digest(ta) == train.state_digest(tb)
+    assert runfolder.state_digest(ta) == runfolder.state_digest(tb)
     assert (a / "best.jsonl").read_text() == (b / "best.jsonl").read_text()
     assert _summary(a)["best"] == _summary(b)["best"]
 

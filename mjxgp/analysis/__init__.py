@@ -2,7 +2,8 @@
 
 Public API:
 - runs: load_run(folder, checkpoint=) -> Run (cfg, solutions, metrics, state); Solution;
-  seed_solutions(cfg); restore_state; best_table (the four motor programs as infix text).
+  seed_solutions(cfg); best_table (the four motor programs as infix text). Reading the run
+  folder itself (config, checkpoints, JSON lines) is mjxgp.runfolder's: load_config, restore.
 - replay: replay_solutions / replay_mjx (one batched MJX call, record=True, per-individual
   feedback switch) -> Replay; replay_reference (MuJoCo C) -> Reference; agreement;
   training_slots (the training's batch layout, for exact replays); with_duration (replay_s).
@@ -29,15 +30,8 @@ from mjxgp.analysis.replay import (
     training_slots,
     with_duration,
 )
-from mjxgp.analysis.runs import (
-    Run,
-    Solution,
-    best_table,
-    load_config,
-    load_run,
-    restore_state,
-    seed_solutions,
-)
+from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
+from mjxgp.runfolder import load_config
 
 __all__ = [
     "plausibility",
@@ -54,7 +48,6 @@ __all__ = [
     "replay_mjx",
     "replay_reference",
     "replay_solutions",
-    "restore_state",
     "seed_solutions",
     "training_slots",
     "with_duration",

@@ -1,21 +1,18 @@
-"""Reading a run folder (the layout documented in :mod:`mjxgp.train`): config, logs, checkpoints.
+"""A run folder as the analysis sees it: its best individuals, metrics and checkpoint.
 
-This is the I/O edge of the analysis package; everything it returns is plain numpy and
-frozen dataclasses, so the rest of the package is pure functions of it.
+The reading itself is :mod:`mjxgp.runfolder`'s; everything this module returns is plain numpy
+and frozen dataclasses, so the rest of the package is pure functions of it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 
-from mjxgp import config as C
-from mjxgp import gp
+from mjxgp import gp, runfolder
 from mjxgp.config import TrainConfig
 
 
@@ -61,6 +58,9 @@ class Run:
         solutions: best individual of each (run, controller), run-major then controller order.
         metrics: records of metrics.jsonl (one per generation, run and controller).
         state: the restored checkpoint tree (nested dicts of numpy arrays), None if none.
+        physics_note: what differs between the run's recorded physics and today's (or that
+            it recorded none), None if they match: replays then may not repeat the stored
+            fitnesses.
     """
 
     folder: Path
@@ -69,100 +69,7 @@ class Run:
     solutions: tuple[Solution, ...]
     metrics: tuple[dict[str, Any], ...]
     state: dict[str, Any] | None
-
-
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """Records of a JSON-lines file; a line cut by a kill is skipped; [] if missing."""
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
-
-
-def load_config(folder: str | Path) -> TrainConfig:
-    """The TrainConfig stored in ``folder/config.json``.
-
-    Raises ConfigError (a ValueError) naming the folder or file: missing, not a folder, no
-    config.json, or one that is empty, not JSON or holds a bad setting."""
-    folder = Path(folder)
-    if not folder.exists():
-        raise C.ConfigError(f"{folder}: no such run folder")
-    if not folder.is_dir():
-        raise C.ConfigError(f"{folder}: a file, not a run folder")
-    path = folder / "config.json"
-    if not path.is_file():
-        raise C.ConfigError(f"{path}: not found (is {folder} a run folder?)")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise C.ConfigError(f"{path}: unreadable ({e})") from None
-    return C.parse_stored(text, str(path))
-
-
-def checkpoint_steps(folder: str | Path) -> list[int]:
-    """Generations that have a checkpoint folder, ascending."""
-    d = Path(folder) / "checkpoints"
-    if not d.is_dir():
-        return []
-    return sorted(int(p.name) for p in d.iterdir() if p.is_dir() and p.name.isdigit())
-
-
-def _state_like(cfg: TrainConfig) -> Any:
-    """ShapeDtypeStructs of the checkpoint tree, without running (or compiling) anything."""
-    from mjxgp import evolve
-    from mjxgp.train import seed_programs
-
-    seeds = seed_programs(cfg)
-    shape = jax.eval_shape(lambda k: evolve.init_state(cfg, k, seeds)[0], evolve.initial_key(cfg))
-    return evolve.to_tree(shape)
-
-
-def restore_state(
-    folder: str | Path, cfg: TrainConfig, generation: int | None = None
-) -> tuple[dict[str, Any], int] | None:
-    """(checkpoint tree as numpy, its generation), or None if the run has no usable checkpoint.
-
-    ``generation=None``: the newest usable one, through :func:`mjxgp.train.restore_latest`.
-    A given generation is read directly (read-only; train.py only restores the latest) and its
-    digest checked with :func:`mjxgp.train.state_digest`.
-    """
-    import orbax.checkpoint as ocp
-
-    from mjxgp import train
-
-    folder = Path(folder)
-    like = _state_like(cfg)
-    check = lambda tree: train.check_programs(tree, cfg)  # noqa: E731
-    if generation is None:
-        got = train.restore_latest(folder, like, check)
-        if got is None:
-            return None
-        tree, meta = got
-        return jax.tree.map(np.asarray, tree), int(meta["generation"])
-    steps = checkpoint_steps(folder)
-    if generation not in steps:
-        raise ValueError(f"{folder}: no checkpoint for generation {generation}; have {steps}")
-    mngr = ocp.CheckpointManager((folder / train.CHECKPOINT_DIR).absolute())
-    try:
-        got = mngr.restore(
-            generation,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(train.abstract_like(like)),
-                meta=ocp.args.JsonRestore(),
-            ),
-        )
-    finally:
-        mngr.close()
-    tree = jax.tree.map(np.asarray, got["state"])
-    if dict(got["meta"]).get("digest") != train.state_digest(tree):
-        raise ValueError(f"{folder}: checkpoint {generation} does not match its digest")
-    check(tree)
-    return tree, generation
+    physics_note: str | None = None
 
 
 def _infix(programs: gp.Programs) -> tuple[str, ...]:
@@ -252,23 +159,26 @@ def with_indices(
 def load_run(folder: str | Path, checkpoint: int | None = None) -> Run:
     """Load a run folder at a checkpoint (default: the newest usable one).
 
-    Without a usable checkpoint the best individuals come from summary.json.
+    Without a usable checkpoint the best individuals come from summary.json. Prints a warning
+    (stderr) when the run's physics differs from today's or was not recorded.
     """
     folder = Path(folder)
-    cfg = load_config(folder)
-    got = restore_state(folder, cfg, checkpoint)
+    cfg = runfolder.load_config(folder)
+    note, _ = runfolder.physics_note(folder, cfg)
+    if note:
+        runfolder.warn(f"{note}; replays may not repeat the stored fitnesses")
+    got = runfolder.restore(folder, cfg, checkpoint)
     if got is not None:
-        tree, generation = got
-        sols = champions(tree, cfg)
+        tree, meta = got
+        generation, sols = int(meta["generation"]), champions(tree, cfg)
     else:
-        summary_path = folder / "summary.json"
-        if not summary_path.exists():
+        summary = runfolder.read_summary(folder)
+        if summary is None:
             raise FileNotFoundError(f"{folder}: neither a usable checkpoint nor summary.json")
-        summary = json.loads(summary_path.read_text())
         tree, generation, sols = None, int(summary["generations"]), summary_solutions(summary)
-    sols = with_indices(sols, read_jsonl(folder / "best.jsonl"))
-    metrics = tuple(read_jsonl(folder / "metrics.jsonl"))
-    return Run(folder, cfg, generation, sols, metrics, tree)
+    sols = with_indices(sols, runfolder.read_jsonl(folder / runfolder.BEST))
+    metrics = tuple(runfolder.read_jsonl(folder / runfolder.METRICS))
+    return Run(folder, cfg, generation, sols, metrics, tree, note)
 
 
 def best_table(solutions: tuple[Solution, ...]) -> str:

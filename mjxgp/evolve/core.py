@@ -23,11 +23,45 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjxgp import gp
-from mjxgp.config import TrainConfig
 from mjxgp.gp import PAD, Programs
-from mjxgp.sim.randomise import EVAL_STREAM
+from mjxgp.sim.randomise import EVAL_STREAM, RobustConfig
+
+
+@dataclass(frozen=True)
+class EvolveConfig:
+    """What a generation's computation depends on, and nothing else: the static jit argument,
+    so commands that differ only in I/O settings (out folder, seed, generations, ...) share one
+    compiled step. Built from the command's settings by :func:`mjxgp.config.evolve_config`.
+
+    Attributes:
+        gp: the GP settings (program length, operators, elitism).
+        population: P, individuals per (run, controller) population.
+        runs: R, independent evolutions per controller.
+        first_run: index of the first run (a run's key stream depends on it).
+        controllers: the C controllers, 1 (open loop) and/or 2 (the sensor terminals).
+        n_stages: S, evaluation stages (terrains) of eq. 8.
+        init_redraws: rounds of redrawing infeasible generation-0 programs (0: no check).
+        init_pool: candidates drawn per redraw round, times P.
+        robust: ``sim.robust``, whose worlds' keys the step derives (:func:`evaluation_keys`).
+    """
+
+    gp: gp.GPConfig
+    population: int
+    runs: int
+    first_run: int
+    controllers: tuple[int, ...]
+    n_stages: int
+    init_redraws: int
+    init_pool: int
+    robust: RobustConfig
+
+
+# Leaf-less pytree: the config passes through jit and vmap as static structure.
+jax.tree_util.register_static(EvolveConfig)
+
 
 FeasibleFn = Callable[[Programs], jax.Array]
 """``Programs[N, 4, L] -> bool[N, 4]``: which motor programs pass the feasibility check
@@ -216,33 +250,12 @@ def feasible_population(
     return pop, InitStats(before, after, redrawn, r)
 
 
-def core_config(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` without the settings that cannot change a generation's computation.
-
-    Used as the static jit argument, so commands that differ only in I/O settings (out folder,
-    seed, generations, ...) share one compiled step.
-    """
-    return dataclasses.replace(
-        cfg,
-        exp="",
-        out=None,
-        resume=None,
-        overwrite=False,
-        generations=1,
-        checkpoint_every=1,
-        seed=0,
-        n_seeds=0,
-        budget_s=None,
-        jax_cache_dir=None,
-    )
-
-
-def sensors_mask(cfg: TrainConfig) -> jax.Array:
+def sensors_mask(cfg: EvolveConfig) -> jax.Array:
     """bool[C]: which controllers use the sensor terminals (controller 2)."""
     return jnp.asarray([c == 2 for c in cfg.controllers])
 
 
-def run_keys(key: jax.Array, cfg: TrainConfig) -> jax.Array:
+def run_keys(key: jax.Array, cfg: EvolveConfig) -> jax.Array:
     """uint32[R, C, 2]: ``fold_in(fold_in(key, run), controller)`` for each run and controller.
 
     ``run`` counts from ``cfg.first_run`` and ``controller`` is the controller's number (1 or 2),
@@ -265,7 +278,7 @@ def _map_rc(fn: Callable, *args: Any, in_axes: tuple) -> Any:
 
 
 def init_state(
-    cfg: TrainConfig,
+    cfg: EvolveConfig,
     key: jax.Array,
     seeds: Programs | None,
     feasible_fn: FeasibleFn | None = None,
@@ -273,9 +286,8 @@ def init_state(
     """Generation-0 state of every (run, controller), and how it was made feasible.
 
     Args:
-        cfg: training config (R = ``cfg.runs``, C = ``len(cfg.controllers)``,
-            P = ``cfg.population``).
-        key: base raw PRNG key, ``jax.random.PRNGKey(cfg.seed)``.
+        cfg: R = ``cfg.runs``, C = ``len(cfg.controllers)``, P = ``cfg.population``.
+        key: base raw PRNG key, :func:`initial_key` of the command's seed.
         seeds: Programs[n_seeds, 4, L] hand-tuned seed individuals, first in every population.
         feasible_fn: the feasibility check; the random individuals that fail it are redrawn
             (``cfg.init_redraws`` rounds of ``cfg.init_pool`` x P candidates). None: no check.
@@ -331,7 +343,7 @@ def program_lengths(programs: Programs) -> jax.Array:
     return jnp.sum(programs.ops != PAD, axis=-1)
 
 
-def evaluation_keys(state: EvolutionState, cfg: TrainConfig) -> jax.Array | None:
+def evaluation_keys(state: EvolutionState, cfg: EvolveConfig) -> jax.Array | None:
     """uint32[R, C, P, 2]: the key of each individual's perturbed worlds (``sim.robust``), or
     None when it is off.
 
@@ -341,7 +353,7 @@ def evaluation_keys(state: EvolutionState, cfg: TrainConfig) -> jax.Array | None
     instead (the same worlds every generation, run and controller). ``robust.common`` gives
     every individual of a population the same key (the same worlds, a fair comparison);
     otherwise individual i gets ``fold_in(key, i)``."""
-    rb = cfg.sim.robust
+    rb = cfg.robust
     if not rb.enabled:
         return None
     r, c, p = state.programs.ops.shape[:3]
@@ -443,7 +455,7 @@ def keep_elite_evaluation(
 
 
 def step(
-    state: EvolutionState, evaluate_fn: EvaluateFn, cfg: TrainConfig
+    state: EvolutionState, evaluate_fn: EvaluateFn, cfg: EvolveConfig
 ) -> tuple[EvolutionState, Metrics]:
     """Evaluate population ``g`` once, measure it, and vary it into population ``g + 1``.
 
@@ -482,31 +494,42 @@ _step_jit = jax.jit(step, static_argnums=(1, 2))
 
 
 def jit_init(
-    cfg: TrainConfig,
+    cfg: EvolveConfig,
     key: jax.Array,
     seeds: Programs | None,
     feasible_fn: FeasibleFn | None = None,
 ) -> tuple[EvolutionState, InitStats]:
-    """Compiled :func:`init_state`, shared by every config with the same :func:`core_config`."""
-    return _init_jit(core_config(cfg), key, seeds, feasible_fn)
+    """Compiled :func:`init_state`, shared by every command with the same ``cfg``."""
+    return _init_jit(cfg, key, seeds, feasible_fn)
 
 
 def jit_step(
-    state: EvolutionState, evaluate_fn: EvaluateFn, cfg: TrainConfig
+    state: EvolutionState, evaluate_fn: EvaluateFn, cfg: EvolveConfig
 ) -> tuple[EvolutionState, Metrics]:
-    """Compiled :func:`step`, shared by every config with the same :func:`core_config`."""
-    return _step_jit(state, evaluate_fn, core_config(cfg))
+    """Compiled :func:`step`, shared by every command with the same ``cfg``."""
+    return _step_jit(state, evaluate_fn, cfg)
 
 
-def compile_step(state: EvolutionState, evaluate_fn: EvaluateFn, cfg: TrainConfig) -> None:
+def compile_step(state: EvolutionState, evaluate_fn: EvaluateFn, cfg: EvolveConfig) -> None:
     """Compile :func:`jit_step` for ``state``'s shapes ahead of the first call (so the caller can
     time compilation apart from the first generation); later calls reuse it."""
-    _step_jit.lower(state, evaluate_fn, core_config(cfg)).compile()
+    _step_jit.lower(state, evaluate_fn, cfg).compile()
 
 
-def initial_key(cfg: TrainConfig) -> jax.Array:
-    """uint32[2] base key of a command: ``PRNGKey(cfg.seed)``."""
-    return jax.random.PRNGKey(cfg.seed)
+def initial_key(seed: int) -> jax.Array:
+    """uint32[2] base key of a command with PRNG seed ``seed``: ``PRNGKey(seed)``."""
+    return jax.random.PRNGKey(seed)
+
+
+def seed_programs(n_seeds: int, gp_cfg: gp.GPConfig) -> Programs | None:
+    """Programs[n_seeds, 4, L] (numpy): the hand-tuned gait and its variants, first in every
+    population (:func:`init_state`'s ``seeds``); None if ``n_seeds`` is 0."""
+    if n_seeds == 0:
+        return None
+    from mjxgp.sim.gait import seed_texts
+
+    inds = [gp.parse_individual(list(t), gp_cfg) for t in seed_texts(n_seeds)]
+    return jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *inds)
 
 
 # --------------------------------------------------------------------------------------------

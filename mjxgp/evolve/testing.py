@@ -9,11 +9,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
-from mjxgp.config import TrainConfig
 from mjxgp.gp import PAD, Programs
 
 
@@ -73,8 +73,11 @@ def fake_robust_evaluator(n_stages: int = 1) -> Callable[[Programs, jax.Array], 
     return evaluate
 
 
-def make_fake_evaluate(cfg: TrainConfig) -> Callable[..., FakeResult]:
-    """``train.run(..., make_evaluate=make_fake_evaluate)``: the fake for ``cfg``'s stages."""
+def make_fake_evaluate(cfg: Any) -> Callable[..., FakeResult]:
+    """``train.run(..., make_evaluate=make_fake_evaluate)``: the fake for ``cfg``'s stages.
+
+    ``cfg`` is the command's TrainConfig, read by its fields (``scenario.terrains``,
+    ``sim.robust``) so that this layer does not import the command's config."""
     if cfg.sim.robust.enabled:
         return fake_robust_evaluator(len(cfg.scenario.terrains))
     return fake_evaluator(len(cfg.scenario.terrains))
