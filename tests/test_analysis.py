@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from mjxgp import gp
+from mjxgp import gp, runfolder
 from mjxgp.analysis import checks, figures, replay, runs
 from mjxgp.sim.gait import seed_texts
 
@@ -34,7 +34,7 @@ def test_load_run_latest_matches_summary(smoke_run) -> None:
 
 
 def test_load_earlier_checkpoint(smoke_run) -> None:
-    steps = runs.checkpoint_steps(smoke_run)
+    steps = runfolder.checkpoint_steps(smoke_run)
     assert len(steps) >= 2
     early = runs.load_run(smoke_run, checkpoint=steps[0])
     late = runs.load_run(smoke_run)
@@ -71,7 +71,7 @@ def _individuals(cfg: gp.GPConfig) -> tuple[gp.Programs, gp.Programs]:
 
 
 def test_disabled_feedback_changes_only_sensing_controllers(smoke_run) -> None:
-    cfg = runs.load_config(smoke_run)
+    cfg = runfolder.load_config(smoke_run)
     blind, sensing = _individuals(cfg.gp)
     rp = replay.replay_mjx(
         [blind, blind, sensing, sensing],
