@@ -28,6 +28,7 @@ import jax
 
 from mjxgp import archive, cli
 from mjxgp.cli import ConfigError, apply, flatten, is_none, parse_overrides, unknown_key, unquote
+from mjxgp.evolve import EvolveConfig
 from mjxgp.gp import GPConfig
 from mjxgp.sim import SCENARIOS, Scenario, SimConfig
 
@@ -46,6 +47,10 @@ RESUMABLE_OVERRIDES = ("generations", "checkpoint_every")
 # Settings of one command, not of the run: a resumed command sets its own (the next job may
 # have another wall-time limit or cache folder) instead of inheriting them from config.json.
 COMMAND_SETTINGS = ("budget_s", "jax_cache_dir")
+
+# The entry of a stored config.json that is a record, not a setting: the physics the run was
+# evolved with (written and checked by mjxgp.runfolder).
+PHYSICS_RECORD = "physics"
 
 
 @dataclass(frozen=True)
@@ -149,6 +154,21 @@ class TrainConfig:
 jax.tree_util.register_static(TrainConfig)
 
 
+def evolve_config(cfg: TrainConfig) -> EvolveConfig:
+    """The part of ``cfg`` that one generation computes with (the evolution's own config)."""
+    return EvolveConfig(
+        gp=cfg.gp,
+        population=cfg.population,
+        runs=cfg.runs,
+        first_run=cfg.first_run,
+        controllers=cfg.controllers,
+        n_stages=cfg.n_stages,
+        init_redraws=cfg.init_redraws,
+        init_pool=cfg.init_pool,
+        robust=cfg.sim.robust,
+    )
+
+
 def settings(obj: Any = TrainConfig, prefix: str = "") -> dict[str, cli.Setting]:
     """:func:`mjxgp.cli.settings`, of training's settings by default."""
     return cli.settings(obj, prefix)
@@ -174,6 +194,7 @@ def parse_stored(text: str, where: str) -> TrainConfig:
         raise ConfigError(f"{where}: {why}") from None
     if not isinstance(tree, dict):
         raise ConfigError(f"{where}: not a table of settings (got {type(tree).__name__})")
+    tree = {k: v for k, v in tree.items() if k != PHYSICS_RECORD}
     try:
         return from_dict(tree)
     except ConfigError as e:

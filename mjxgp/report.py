@@ -24,8 +24,9 @@ from mjxgp import cli, fsio
 from mjxgp.analysis import checks, figures, plausibility, replay
 from mjxgp.analysis import video as vid
 from mjxgp.analysis.replay import Replay, RunReplay
-from mjxgp.analysis.runs import Run, Solution, best_table, load_config, load_run, seed_solutions
+from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.cli import ConfigError
+from mjxgp.runfolder import load_config
 from mjxgp.sim import SCENARIOS, Scenario
 from mjxgp.sim.reference import ACCURATE
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
@@ -91,6 +92,7 @@ def header_section(run: Run, folder: Path, scenario: Scenario) -> list[str]:
         + (" (shortened by replay_s)" if scenario != sc else "")
         + "; forward = +x, lateral = +y (left), metres (the paper's Delta_z and Delta_x).",
         "",
+        *([f"**Physics warning**: {run.physics_note}.", ""] if run.physics_note else []),
         "## Best individuals",
         "",
         best_table(run.solutions),

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from mjxgp import archive, bench, cli, export, report, train, view
+from mjxgp import archive, bench, cli, export, report, runfolder, train, view
 from mjxgp import config as C
 
 COMMANDS = (train, bench, report, export, view, archive)
@@ -90,7 +90,7 @@ def test_resume_latest_follows_the_link(tmp_path: Path, monkeypatch) -> None:
         folder = C.RUNS_DIR / "smoke" / name
         folder.mkdir(parents=True)
         (folder / "config.json").write_text(json.dumps(C.to_dict(cfg)))
-        train.link_latest(folder)
+        runfolder.link_latest(folder)
     got = C.load_config(["exp=smoke", "resume=latest", "generations=7"])
     assert got.resume == str(C.RUNS_DIR / "smoke" / "b") and got.generations == 7
     assert got.seed == 3 and got.out == got.resume  # the real folder, not the link
