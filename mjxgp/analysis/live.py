@@ -107,7 +107,8 @@ def viewer_model(terrain: str, sim: SimConfig) -> mujoco.MjModel:
     from mjxgp.sim.terrain import height_np
 
     x = np.arange(VIEW_X[0], VIEW_X[1] + 1e-9, GROUND_RESOLUTION)
-    return apply_overrides(visual_spec(x, height_np(x, terrain)).compile(), sim)
+    spec = visual_spec(x, height_np(x, terrain), fixed_arms=sim.fixed_arms)
+    return apply_overrides(spec.compile(), sim)
 
 
 def stage_of(ch, stage: str | None) -> tuple[str, float]:

@@ -30,7 +30,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mjxgp.sim.model import FOOT_SPHERES, MODEL_PATH, TORSO
+from mjxgp.sim.model import FOOT_SPHERES, MODEL_PATH, TORSO, robot_model, robot_spec
 
 BACKENDS = ("egl", "osmesa")
 INSTALL_HINT = (
@@ -73,12 +73,15 @@ def ground_grid(qpos: np.ndarray) -> np.ndarray:
     return np.linspace(lo, hi, round((hi - lo) / GROUND_RESOLUTION) + 1)
 
 
-def visual_spec(ground_x: np.ndarray, ground_h: np.ndarray, path: Path = MODEL_PATH):
-    """mujoco.MjSpec of the robot model with the drawn terrain (see the module docstring).
+def visual_spec(
+    ground_x: np.ndarray, ground_h: np.ndarray, path: Path = MODEL_PATH, fixed_arms: bool = False
+):
+    """mujoco.MjSpec of the robot model (arms welded if ``fixed_arms``: sim.fixed_arms) with
+    the drawn terrain (see the module docstring).
 
     ground_x, ground_h f[G]: h(x) on an even grid; flat across y. Adds no joint, so qpos of
     the robot model fits the compiled model unchanged, and no contact (contype 0)."""
-    spec = mujoco.MjSpec.from_file(str(path))
+    spec = robot_spec(fixed_arms, path)
     spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, WIDTH)
     spec.visual.global_.offheight = max(spec.visual.global_.offheight, HEIGHT)
     for n in FOOT_SPHERES:  # the contact planes (mocap bodies ground_<sphere>): hidden
@@ -199,7 +202,9 @@ def write_gif(frames: np.ndarray, fps: float, path: Path) -> Path:
 
 def _write(job: VideoJob) -> int:
     """Render and encode one job in this process; returns the number of frames."""
-    m = visual_spec(job.ground_x, job.ground_h).compile()
+    # a replay of the fixed-arms robot (sim.fixed_arms) records its shorter qpos
+    fixed_arms = job.qpos.shape[-1] == robot_model(True).nq
+    m = visual_spec(job.ground_x, job.ground_h, fixed_arms=fixed_arms).compile()
     frames = render_frames(m, job.qpos)
     if len(frames) == 0:
         raise ValueError(f"{job.mp4}: no finite qpos to render")

@@ -32,6 +32,13 @@ TORSO = "torso"
 SPEED_LIMIT = "servo_no_load_speed"  # <numeric> in the model: the MX-28's no-load speed (rad/s)
 # The leg geoms that collide with the other leg (models/darwin_op.xml, "Leg self-collision")
 LEG_GEOMS: tuple[str, ...] = ("thigh", "shank", "foot")
+# The joints the paper's programs never drive: the head and the arms, held by their servos at
+# 0 rad (the actuators' ctrl stays 0). sim.fixed_arms welds them there (weld_arms).
+ARM_HEAD_JOINTS: tuple[str, ...] = (
+    "head_pan",
+    "head_tilt",
+    *(f"{s}_{j}" for s in LEGS for j in ("shoulder_pitch", "shoulder_roll", "elbow")),
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +78,34 @@ def load_model(path: str | Path = MODEL_PATH) -> mujoco.MjModel:
 def default_model() -> mujoco.MjModel:
     """The packaged model, loaded once (treat as read-only; copy before changing options)."""
     return load_model()
+
+
+def weld_arms(spec: mujoco.MjSpec) -> mujoco.MjSpec:
+    """``spec`` (changed in place) with the head and arm joints and their servos removed:
+    the links become rigid parts of the torso at joint angle 0, the pose their servos hold
+    (ctrl 0). Masses and inertias are unchanged; 8 of the 26 DoF go, and with them 8
+    frictionloss and 8 joint-limit constraint rows. Leg joint and actuator names, so
+    RobotIndex, are untouched (their addresses move; robot_index looks them up by name)."""
+    for name in ARM_HEAD_JOINTS:
+        spec.delete(spec.actuator(name))
+        spec.delete(spec.joint(name))
+    return spec
+
+
+def robot_spec(fixed_arms: bool = False, path: str | Path = MODEL_PATH) -> mujoco.MjSpec:
+    """mujoco.MjSpec of the robot model file, the arms and head welded if ``fixed_arms``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"robot model not found: {path}")
+    spec = mujoco.MjSpec.from_file(str(path))
+    return weld_arms(spec) if fixed_arms else spec
+
+
+@functools.cache
+def robot_model(fixed_arms: bool = False) -> mujoco.MjModel:
+    """The packaged model (default_model), or its fixed-arms variant compiled from the same
+    file (treat as read-only; copy before changing options)."""
+    return robot_spec(True).compile() if fixed_arms else default_model()
 
 
 def robot_index(m: mujoco.MjModel) -> RobotIndex:

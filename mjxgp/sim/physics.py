@@ -16,9 +16,18 @@ import mujoco
 import numpy as np
 
 from mjxgp.sim.cpg import CPGConfig, initial_z, leg_targets
-from mjxgp.sim.model import RobotIndex, default_model, robot_index
+from mjxgp.sim.model import RobotIndex, default_model, robot_index, robot_model
 from mjxgp.sim.randomise import RobustConfig
 from mjxgp.sim.terrain import contact_planes, height, terrain_id
+
+# Names of the solver settings SimConfig may override (MuJoCo's enums)
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+DISABLE_FLAGS = {
+    n.removeprefix("mjDSBL_").lower(): int(getattr(mujoco.mjtDisableBit, n))
+    for n in dir(mujoco.mjtDisableBit)
+    if n.startswith("mjDSBL_")
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +43,25 @@ class SimConfig:
     cpg: CPGConfig = CPGConfig()
     timestep: float | None = None
     iterations: int | None = None
+    # MJX's line search runs all ls_iterations under vmap (no early exit): cost is linear in it
     ls_iterations: int | None = None
+    # Speed levers of issue 16 (BENCHMARKS.md, "Issue 16"): each is adopted as a default only
+    # where the fidelity check against MuJoCo C at accurate settings passes.
+    # Weld the head and arms at the pose their servos hold (model.weld_arms): the paper evolves
+    # leg programs only; 18 DoF instead of 26, a smaller mass matrix and fewer constraint rows.
+    fixed_arms: bool = False
+    # "newton" or "cg" (none: the model's). Newton factors an nv x nv Hessian every step; CG
+    # only multiplies by the mass matrix, so it is cheaper per iteration at 1 iteration.
+    solver: str | None = None
+    # "pyramidal" (2 (condim - 1) rows per contact) or "elliptic" (condim rows, cone projection)
+    cone: str | None = None
+    # MuJoCo disable flags, mjtDisableBit names without "mjDSBL_" in lower case (("limit",)
+    # turns joint limits off); the model's own flags (eulerdamp) stay set.
+    disable: tuple[str, ...] = ()
+    # Compute the sensors in every physics step, not only in a control period's last (the
+    # one the controller reads). Sensors never feed the physics, so the states are the same
+    # either way; off saves MJX's sensor stage in n_sub - 1 of n_sub steps.
+    sensors_each_substep: bool = False
     # lax.scan unroll of the physics substeps within a control period (a speed lever: fewer,
     # larger kernels on a GPU, longer compiles); results are unchanged
     substep_unroll: int = 1
@@ -53,6 +80,13 @@ class SimConfig:
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise ValueError(f"sim.{name} must be >= 1 (or none: the model's), got {v}")
+        if self.solver is not None and self.solver not in SOLVERS:
+            raise ValueError(f"sim.solver must be one of {list(SOLVERS)} or none: {self.solver}")
+        if self.cone is not None and self.cone not in CONES:
+            raise ValueError(f"sim.cone must be one of {list(CONES)} or none, got {self.cone}")
+        bad = [f for f in self.disable if f not in DISABLE_FLAGS]
+        if bad:
+            raise ValueError(f"sim.disable: unknown {bad}; choices: {sorted(DISABLE_FLAGS)}")
         if not math.isfinite(self.fall_height):
             raise ValueError(f"sim.fall_height must be a finite height (m), got {self.fall_height}")
         if not 0 < self.fall_tilt_deg <= 180:
@@ -71,19 +105,28 @@ class SimConfig:
 
 
 def build_model(sim: SimConfig) -> mujoco.MjModel:
-    """A copy of the robot model with SimConfig's overrides applied."""
-    return apply_overrides(copy.copy(default_model()), sim)  # MjModel's copy is a deep copy
+    """A copy of the robot model (with the arms welded if sim.fixed_arms) with SimConfig's
+    overrides applied."""
+    # MjModel's copy is a deep copy
+    return apply_overrides(copy.copy(robot_model(sim.fixed_arms)), sim)
 
 
 def apply_overrides(m: mujoco.MjModel, sim: SimConfig) -> mujoco.MjModel:
     """``m`` (changed in place) with SimConfig's solver overrides; also for models compiled
-    from an MjSpec of the robot, such as the viewer's with its drawn terrain."""
+    from an MjSpec of the robot, such as the viewer's with its drawn terrain (sim.fixed_arms
+    is the spec's: mjxgp.sim.model.robot_spec)."""
     if sim.timestep is not None:
         m.opt.timestep = sim.timestep
     if sim.iterations is not None:
         m.opt.iterations = sim.iterations
     if sim.ls_iterations is not None:
         m.opt.ls_iterations = sim.ls_iterations
+    if sim.solver is not None:
+        m.opt.solver = SOLVERS[sim.solver]
+    if sim.cone is not None:
+        m.opt.cone = CONES[sim.cone]
+    for flag in sim.disable:
+        m.opt.disableflags |= DISABLE_FLAGS[flag]
     return m
 
 
