@@ -157,6 +157,227 @@ def lowered_rhs(lowered: Lowered, inputs: jax.Array, cfg: GPConfig = GPConfig())
     return evaluate_lowered(lowered, inputs, cfg)
 
 
+@dataclasses.dataclass(frozen=True)
+class Plant:
+    """What a control period needs of the robot and the settings, fixed when the evaluator
+    is built (constants under jit). Index arrays are JAX arrays; shapes in RobotIndex."""
+
+    m: mujoco.MjModel
+    mx: mjx.Model
+    # the same model with the sensors off (MuJoCo's disable flag; every array shared): for
+    # the physics steps whose sensor readings nobody reads (sim.sensors_each_substep off)
+    mx_quiet: mjx.Model
+    idx: RobotIndex
+    sim: SimConfig
+    n_sub: int  # physics steps per control period
+    feedback: bool
+    record: bool
+    rhs: RightHandSide
+    leg_range: jax.Array  # f32[2, 6, 2]
+    leg_ctrl: jax.Array  # int[12]
+    leg_qpos: jax.Array  # int[12]
+    leg_dof: jax.Array  # int[12]
+    spheres: jax.Array  # int[8]
+    mocap: jax.Array  # int[8]
+    radius: jax.Array  # f32[8] foot sphere radii
+    feet: jax.Array  # int[2] foot bodies
+    contact_rows: tuple[np.ndarray, np.ndarray]  # normal_rows
+    max_forward: float  # m: a stage stops early there (inf: never)
+
+
+def make_plant(
+    scenario: Scenario, sim: SimConfig, feedback: bool, record: bool, rhs: RightHandSide
+) -> Plant:
+    """The Plant of the robot model under `sim` (build_model)."""
+    m = build_model(sim)
+    mx = mjx.put_model(m)
+    quiet = mx.opt.replace(disableflags=mx.opt.disableflags | mjx.DisableBit.SENSOR)
+    idx = robot_index(m)
+    return Plant(
+        m=m,
+        mx=mx,
+        mx_quiet=mx if sim.sensors_each_substep else mx.replace(opt=quiet),
+        idx=idx,
+        sim=sim,
+        n_sub=sim.n_substeps(m),
+        feedback=feedback,
+        record=record,
+        rhs=rhs,
+        leg_range=jnp.asarray(idx.leg_range, jnp.float32),
+        leg_ctrl=jnp.asarray(idx.leg_ctrl.ravel()),
+        leg_qpos=jnp.asarray(idx.leg_qpos.ravel()),
+        leg_dof=jnp.asarray(idx.leg_dof.ravel()),
+        spheres=jnp.asarray(idx.sphere_geoms),
+        mocap=jnp.asarray(idx.sphere_mocap),
+        radius=jnp.asarray(m.geom_size[idx.sphere_geoms, 0]),
+        feet=jnp.asarray(idx.foot_bodies),
+        contact_rows=normal_rows(mx, mjx.make_data(m)),
+        max_forward=np.inf if scenario.max_forward_m is None else scenario.max_forward_m,
+    )
+
+
+def place(pl: Plant, d: mjx.Data, terrain: jax.Array) -> mjx.Data:
+    """Put the ground planes tangent to the terrain under the foot spheres."""
+    pos, quat = contact_planes(d.geom_xpos[pl.spheres], terrain)
+    return d.replace(
+        mocap_pos=d.mocap_pos.at[pl.mocap].set(pos),
+        mocap_quat=d.mocap_quat.at[pl.mocap].set(quat),
+    )
+
+
+def servo_stats(pl: Plant, d: mjx.Data) -> tuple[jax.Array, ...]:
+    """What a physics step says of the robot's plausibility (see Trajectory)."""
+    force = leg_contact_force(d, pl.idx, pl.contact_rows)
+    speed = jnp.abs(d.qvel[pl.leg_dof])
+    limit = TORQUE_LIMIT_SHARE * pl.idx.torque_limit
+    at_torque = jnp.abs(d.actuator_force[pl.leg_ctrl]) >= limit
+    at_speed = speed >= pl.idx.speed_limit
+    return force, jnp.mean(at_torque), jnp.mean(at_speed), speed.reshape(2, 6)
+
+
+def substeps(
+    pl: Plant,
+    d: mjx.Data,
+    terrain: jax.Array,
+    command: Callable[[mjx.Data, jax.Array], mjx.Data] | None = None,
+    model: tuple[mjx.Model, mjx.Model] | None = None,
+) -> tuple[mjx.Data, Any]:
+    """A control period's n_sub physics steps, the ground placed before each. `command(d, i)`
+    (sim.robust's delayed command) is applied before step i; `model` = (full, quiet) models
+    of a perturbed world. The sensors are computed in the last step only (the one the
+    controller reads) unless sim.sensors_each_substep; they never feed the physics, so the
+    states are the same. Returns the state and, when recording, servo_stats per step."""
+    full, quiet = model if model is not None else (pl.mx, pl.mx_quiet)
+
+    def one(dd: mjx.Data, i: jax.Array, mx: mjx.Model):
+        if command is not None:
+            dd = command(dd, i)
+        dd = mjx.step(mx, place(pl, dd, terrain))
+        return dd, (servo_stats(pl, dd) if pl.record else None)
+
+    unroll = pl.sim.substep_unroll
+    if quiet is full:
+        return jax.lax.scan(lambda dd, i: one(dd, i, full), d, jnp.arange(pl.n_sub), unroll=unroll)
+    head = jnp.arange(pl.n_sub - 1)
+    d, stats = jax.lax.scan(lambda dd, i: one(dd, i, quiet), d, head, unroll=unroll)
+    d, last = one(d, jnp.asarray(pl.n_sub - 1), full)
+    if pl.record:
+        stats = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), stats, last)
+    return d, stats
+
+
+def read_sensors(pl: Plant, d: mjx.Data, noise: tuple | None = None) -> jax.Array:
+    """The controller's normalised sensor vector; `noise` = (accel noise, gyro noise,
+    Perturbation) adds sim.robust's sensor noise."""
+    idx = pl.idx
+    accel = d.sensordata[idx.accel_adr : idx.accel_adr + 3]
+    gyro = d.sensordata[idx.gyro_adr : idx.gyro_adr + 3]
+    if noise is not None:
+        accel_noise, gyro_noise, p = noise
+        accel = add_noise(accel, accel_noise, p.noise[0])
+        gyro = add_noise(gyro, gyro_noise, p.noise[1])
+    sensors = normalise_sensors(accel, gyro, d.sensordata[idx.touch_adr], pl.sim.cpg)
+    return sensors if pl.feedback else jnp.zeros_like(sensors)
+
+
+def end_period(
+    pl: Plant, d: mjx.Data, d0: mjx.Data, w: _World, z, bad, terrain: jax.Array
+) -> _World:
+    """After a period's physics: restart a blown-up world, track displacement and falls."""
+    torso = pl.idx.torso_body
+    finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+    # a world whose physics blew up restarts from its start state, so no NaN spreads
+    d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, d0)
+    pos = d.xpos[torso]
+    disp_now = pos[:2] - d0.xpos[torso, :2]
+    fell_now = fallen(pos, d.xmat[torso, 2, 2], terrain, pl.sim) & finite
+    live = ~w.done
+    disp = jnp.where(live & finite, disp_now, w.disp)
+    done = w.done | ~finite | fell_now | (disp[0] >= pl.max_forward)
+    return _World(
+        data=d,
+        z=z,
+        disp=disp,
+        done=done,
+        fell=w.fell | (live & fell_now),
+        invalid=w.invalid | bad | ~finite,
+        start=w.start,
+    )
+
+
+def period_record(pl: Plant, w: _World, inputs: jax.Array, stats: tuple) -> tuple:
+    """One control period's Trajectory row (in field order), from the state at its end and
+    the per-step servo_stats."""
+    idx, cpg = pl.idx, pl.sim.cpg
+    d, torso, feet = w.data, idx.torso_body, pl.feet
+    pos, xmat = d.xpos[torso], d.xmat[feet]
+    force, torque_share, speed_share, speed = stats
+    return (
+        d.subtree_com[torso],
+        d.xpos[feet],
+        jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0]),
+        d.sensordata[idx.touch_adr] > cpg.touch_threshold,
+        ~w.done,
+        d.qpos,
+        (d.xpos[feet] - pos) @ d.xmat[torso],  # R^T (p - p_torso), row vectors
+        inputs,
+        jnp.mean(force > 0),
+        jnp.max(force),
+        jnp.mean(torque_share),
+        jnp.mean(speed_share),
+        jnp.max(speed, axis=0),
+    )
+
+
+def control_period(pl: Plant, params: Any, terrain: jax.Array, d0: mjx.Data, w: _World, k):
+    """One control period of one world: read the sensors, step the controller, command the
+    servos, run the physics substeps, then end_period (and the Trajectory row if recording)."""
+    cpg = pl.sim.cpg
+    sensors = read_sensors(pl, w.data)
+    z, q, bad = controller_step(pl.rhs, params, w.z, k, sensors, pl.leg_range, cpg)
+    # what the programs read this period (recomputed only when recording; XLA shares it)
+    inputs = program_inputs(w.z, k, sensors, cpg)[:, 0] if pl.record else None
+    d = w.data.replace(ctrl=w.data.ctrl.at[pl.leg_ctrl].set(q.ravel()))
+    d, stats = substeps(pl, d, terrain)
+    w = end_period(pl, d, d0, w, z, bad, terrain)
+    return w, (period_record(pl, w, inputs, stats) if pl.record else None)
+
+
+def robust_period(
+    pl: Plant, params, terrain, model: mjx.Model, w: _World, k, p: Perturbation
+) -> tuple[_World, None]:
+    """control_period in a perturbed world (mjxgp.sim.randomise gives the semantics)."""
+    cpg = pl.sim.cpg
+    arrival, accel_noise, gyro_noise = period_draws(p, k, pl.m.opt.timestep, pl.n_sub)
+    sensors = read_sensors(pl, w.data, (accel_noise, gyro_noise, p))
+    z, q, bad = controller_step(pl.rhs, params, w.z, k, sensors, pl.leg_range, cpg)
+    d = w.data.replace(qvel=kick(w.data.qvel, p, k))
+
+    def command(dd: mjx.Data, i: jax.Array) -> mjx.Data:
+        # the new command reaches the servos `arrival` physics steps into the period
+        cmd = jnp.where(i >= arrival, q.ravel(), dd.ctrl[pl.leg_ctrl])
+        return dd.replace(ctrl=dd.ctrl.at[pl.leg_ctrl].set(cmd))
+
+    quiet = model  # the world's own options, with the sensors off unless sensors_each_substep
+    if pl.mx_quiet is not pl.mx:
+        quiet = model.replace(opt=model.opt.replace(disableflags=pl.mx_quiet.opt.disableflags))
+    d, _ = substeps(pl, d, terrain, command, (model, quiet))
+    d = d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))  # arrived by the period's end
+    return end_period(pl, d, w.start, w, z, bad, terrain), None
+
+
+def world_start(pl: Plant, model: mjx.Model, d: mjx.Data, pose: jax.Array, terrain) -> mjx.Data:
+    """physics.initial_data in a perturbed world: posture offset by `pose`, resting 1 mm
+    above the ground, every derived quantity computed in the world's own model."""
+    qpos = d.qpos.at[pl.leg_qpos].add(pose.ravel())
+    d = mjx.kinematics(model, d.replace(qpos=qpos))
+    lowest = jnp.min(d.geom_xpos[pl.spheres, 2] - pl.radius)
+    lift = height(jnp.float32(0.0), terrain) + 0.001 - lowest
+    # the planes go under the lifted spheres; one forward then computes everything
+    d = place(pl, d.replace(geom_xpos=d.geom_xpos.at[:, 2].add(lift)), terrain)
+    return mjx.forward(model, d.replace(qpos=qpos.at[2].add(lift)))
+
+
 def make_evaluator(
     scenario: Scenario,
     sim: SimConfig | None = None,
@@ -190,142 +411,12 @@ def make_evaluator(
     robust = sim.robust if not record else RobustConfig()
     if rhs is None:
         rhs, prepare = functools.partial(lowered_rhs, cfg=gp or GPConfig()), lower
-    m = build_model(sim)
-    mx = mjx.put_model(m)
-    idx = robot_index(m)
-    cpg = sim.cpg
-    n_sub = sim.n_substeps(m)
+    pl = make_plant(scenario, sim, feedback, record, rhs)
+    m, mx, cpg = pl.m, pl.mx, sim.cpg
     steps = round(scenario.duration_s / cpg.control_dt)
     terrains = jnp.asarray([terrain_id(t) for t in scenario.terrains], jnp.int32)
     starts = [mjx.put_data(m, initial_data(m, t, cpg)) for t in scenario.terrains]
     start = jax.tree.map(lambda *xs: jnp.stack(xs), *starts)  # [S, ...]
-    leg_range = jnp.asarray(idx.leg_range, jnp.float32)
-    leg_ctrl = jnp.asarray(idx.leg_ctrl.ravel())
-    spheres, mocap = jnp.asarray(idx.sphere_geoms), jnp.asarray(idx.sphere_mocap)
-    max_forward = np.inf if scenario.max_forward_m is None else scenario.max_forward_m
-    torso, feet = idx.torso_body, jnp.asarray(idx.foot_bodies)
-    leg_dof = jnp.asarray(idx.leg_dof.ravel())
-    contact_rows = normal_rows(mx, mjx.make_data(m))
-    nom = nominal(m, idx)
-
-    def place(d: mjx.Data, terrain: jax.Array) -> mjx.Data:
-        pos, quat = contact_planes(d.geom_xpos[spheres], terrain)
-        return d.replace(
-            mocap_pos=d.mocap_pos.at[mocap].set(pos), mocap_quat=d.mocap_quat.at[mocap].set(quat)
-        )
-
-    def physics_step(d: mjx.Data, terrain: jax.Array, model: mjx.Model = mx) -> mjx.Data:
-        return mjx.step(model, place(d, terrain))
-
-    def servo_stats(d: mjx.Data) -> tuple[jax.Array, ...]:
-        """What a physics step says of the robot's plausibility (see Trajectory)."""
-        force = leg_contact_force(d, idx, contact_rows)
-        speed = jnp.abs(d.qvel[leg_dof])
-        at_torque = jnp.abs(d.actuator_force[leg_ctrl]) >= TORQUE_LIMIT_SHARE * idx.torque_limit
-        at_speed = speed >= idx.speed_limit
-        return force, jnp.mean(at_torque), jnp.mean(at_speed), speed.reshape(2, 6)
-
-    def substep(dd: mjx.Data, terrain: jax.Array):
-        dd = physics_step(dd, terrain)
-        return dd, (servo_stats(dd) if record else None)
-
-    def read_sensors(d: mjx.Data, accel_noise=None, gyro_noise=None, p=None) -> jax.Array:
-        accel = d.sensordata[idx.accel_adr : idx.accel_adr + 3]
-        gyro = d.sensordata[idx.gyro_adr : idx.gyro_adr + 3]
-        if p is not None:
-            accel = add_noise(accel, accel_noise, p.noise[0])
-            gyro = add_noise(gyro, gyro_noise, p.noise[1])
-        sensors = normalise_sensors(accel, gyro, d.sensordata[idx.touch_adr], cpg)
-        return sensors if feedback else jnp.zeros_like(sensors)
-
-    def control_period(params, terrain, d0, w: _World, k):
-        d = w.data
-        sensors = read_sensors(d)
-        z, q, bad = controller_step(rhs, params, w.z, k, sensors, leg_range, cpg)
-        # what the programs read this period (recomputed only when recording; XLA shares it)
-        inputs = program_inputs(w.z, k, sensors, cpg)[:, 0] if record else None
-        d = d.replace(ctrl=d.ctrl.at[leg_ctrl].set(q.ravel()))
-        d, stats = jax.lax.scan(
-            lambda dd, _: substep(dd, terrain), d, None, n_sub, unroll=sim.substep_unroll
-        )
-        w = end_period(d, d0, w, z, bad, terrain)
-        if not record:
-            return w, None
-        d, pos = w.data, w.data.xpos[torso]
-        xmat = d.xmat[feet]
-        force, torque_share, speed_share, speed = stats
-        rec = (
-            d.subtree_com[torso],
-            d.xpos[feet],
-            jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0]),
-            d.sensordata[idx.touch_adr] > cpg.touch_threshold,
-            ~w.done,
-            d.qpos,
-            (d.xpos[feet] - pos) @ d.xmat[torso],  # R^T (p - p_torso), row vectors
-            inputs,
-            jnp.mean(force > 0),
-            jnp.max(force),
-            jnp.mean(torque_share),
-            jnp.mean(speed_share),
-            jnp.max(speed, axis=0),
-        )
-        return w, rec
-
-    def end_period(d: mjx.Data, d0: mjx.Data, w: _World, z, bad, terrain) -> _World:
-        """After a period's physics: restart a blown-up world, track displacement and falls."""
-        finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-        # a world whose physics blew up restarts from its start state, so no NaN spreads
-        d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, d0)
-        pos = d.xpos[torso]
-        disp_now = pos[:2] - d0.xpos[torso, :2]
-        fell_now = fallen(pos, d.xmat[torso, 2, 2], terrain, sim) & finite
-        live = ~w.done
-        disp = jnp.where(live & finite, disp_now, w.disp)
-        done = w.done | ~finite | fell_now | (disp[0] >= max_forward)
-        return _World(
-            data=d,
-            z=z,
-            disp=disp,
-            done=done,
-            fell=w.fell | (live & fell_now),
-            invalid=w.invalid | bad | ~finite,
-            start=w.start,
-        )
-
-    def robust_period(params, terrain, model: mjx.Model, w: _World, k, p: Perturbation):
-        """control_period in a perturbed world (mjxgp.sim.randomise gives the semantics)."""
-        d = w.data
-        arrival, accel_noise, gyro_noise = period_draws(p, k, m.opt.timestep, n_sub)
-        sensors = read_sensors(d, accel_noise, gyro_noise, p)
-        z, q, bad = controller_step(rhs, params, w.z, k, sensors, leg_range, cpg)
-        d = d.replace(qvel=kick(d.qvel, p, k))
-
-        def sub(dd: mjx.Data, i: jax.Array):
-            # the new command reaches the servos `arrival` physics steps into the period
-            cmd = jnp.where(i >= arrival, q.ravel(), dd.ctrl[leg_ctrl])
-            dd = dd.replace(ctrl=dd.ctrl.at[leg_ctrl].set(cmd))
-            return physics_step(dd, terrain, model), None
-
-        d, _ = jax.lax.scan(sub, d, jnp.arange(n_sub), unroll=sim.substep_unroll)
-        d = d.replace(ctrl=d.ctrl.at[leg_ctrl].set(q.ravel()))  # arrived by the period's end
-        return end_period(d, w.start, w, z, bad, terrain), None
-
-    radius = jnp.asarray(m.geom_size[idx.sphere_geoms, 0])
-    leg_qpos = jnp.asarray(idx.leg_qpos.ravel())
-
-    def world_start(model: mjx.Model, d: mjx.Data, pose: jax.Array, terrain) -> mjx.Data:
-        """physics.initial_data in a perturbed world: posture offset by `pose`, resting 1 mm
-        above the ground, every derived quantity computed in the world's own model."""
-        qpos = d.qpos.at[leg_qpos].add(pose.ravel())
-        d = mjx.kinematics(model, d.replace(qpos=qpos))
-        lift = height(jnp.float32(0.0), terrain) + 0.001 - jnp.min(d.geom_xpos[spheres, 2] - radius)
-        # the planes go under the lifted spheres; one forward then computes everything
-        d = place(d.replace(geom_xpos=d.geom_xpos.at[:, 2].add(lift)), terrain)
-        return mjx.forward(model, d.replace(qpos=qpos.at[2].add(lift)))
-
-    # worlds: [N individuals, S stages]; params are shared by the stages of an individual
-    over_stages = jax.vmap(control_period, in_axes=(None, 0, 0, 0, None))
-    over_worlds = jax.vmap(over_stages, in_axes=(0, None, None, 0, None))
 
     devices = list(devices) if devices is not None else jax.local_devices()
     mesh = jax.sharding.Mesh(np.array(devices), ("worlds",))
@@ -338,15 +429,19 @@ def make_evaluator(
 
     if robust.enabled:
         return _robust(
-            (mx, nom, start, terrains, steps),
+            (mx, nominal(m, pl.idx), start, terrains, steps),
             scenario,
             sim,
             prepare,
-            robust_period,
-            world_start,
+            functools.partial(robust_period, pl),
+            functools.partial(world_start, pl),
             shard,
             len(devices),
         )
+
+    # worlds: [N individuals, S stages]; params are shared by the stages of an individual
+    over_stages = jax.vmap(functools.partial(control_period, pl), in_axes=(None, 0, 0, 0, None))
+    over_worlds = jax.vmap(over_stages, in_axes=(0, None, None, 0, None))
 
     @jax.jit
     def evaluate(params: Any, key: Any = None) -> EvalResult:
