@@ -35,7 +35,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from mjxgp import fsio
+from mjxgp import fsio, speedbench
 from mjxgp.config import ConfigError, apply, parse_overrides, settings, type_name
 from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation, parse_population
 from mjxgp.gp.bench import interpreter_throughput
@@ -59,6 +59,11 @@ PARTS = (
     "fidelity",
     "physics",
     "transfer",
+    # issue 16 (mjxgp.speedbench)
+    "levers",
+    "lever_fidelity",
+    "throughput",
+    "profile",
 )
 DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
 
@@ -77,7 +82,11 @@ class BenchConfig:
     physics_worlds: tuple[int, ...] = (64,)
     physics_steps: int = 300
     # fidelity: the MuJoCo C settings `sim` is checked against (a fine step, a converged solver)
-    reference: SimConfig = SimConfig(timestep=0.001, iterations=100, ls_iterations=50)
+    # (the servo-held robot and Newton whatever sim's defaults, so speed levers are checked
+    # against the robot as built)
+    reference: SimConfig = SimConfig(
+        timestep=0.001, iterations=100, ls_iterations=50, fixed_arms=False, solver="newton"
+    )
     # instead of the seeds and random individuals: a run folder (the population of its newest
     # checkpoint) or a run's best.jsonl (every generation's best); first run, controller 1
     population_from: str = ""
@@ -86,6 +95,17 @@ class BenchConfig:
     # training run derives its worlds from
     transfer: RobustConfig = RobustConfig(enabled=True, k=8)
     transfer_seed: int = 1
+    # issue 16 (mjxgp.speedbench): the levers, each "as_is", "default" (`sim`) or LEVERS names
+    # and lsN joined by "+"; levers and lever_fidelity add as_is, throughput times the last
+    levers: tuple[str, ...] = ("fixed_arms", "cg", "ls3", "sensors_once", "default")
+    lever_worlds: tuple[int, ...] = (500, 4000, 16000)
+    lever_c_worlds: tuple[int, ...] = (500, 4000)
+    lever_fidelity_c: bool = True  # lever_fidelity: MuJoCo C under each lever too
+    throughput_worlds: tuple[int, ...] = (4096, 16384, 65536)
+    profile_worlds: tuple[int, ...] = (500, 8000)
+    compile_threads: int = 0  # levers: executables compiled at once (0: every CPU core)
+    # population_from: the first prepend_seeds seed programs too, before the run's
+    prepend_seeds: int = 0
     seed: int = 0
     out: str = "bench.json"
     sim: SimConfig = SimConfig()
@@ -114,6 +134,7 @@ class BenchConfig:
         bad = set(self.parts) - set(PARTS)
         if bad:
             raise ValueError(f"parts: unknown {sorted(bad)}; choices: {list(PARTS)}")
+        speedbench.check_settings(self)
 
 
 def timed(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
@@ -141,7 +162,11 @@ def population(cfg: BenchConfig) -> Any:
     or the first `cfg.population` individuals of a run (`population_from`, see run_population).
     """
     if cfg.population_from:
-        return run_population(cfg)
+        progs = run_population(cfg)
+        if not cfg.prepend_seeds:
+            return progs
+        seeds = parse_population(gait.seed_texts(cfg.prepend_seeds), cfg.gp, sensors=False)
+        return jax.tree.map(lambda a, b: jnp.concatenate([a, b]), seeds, progs)
     seeds = parse_population(gait.seed_texts(min(10, cfg.population)), cfg.gp, sensors=False)
     return init_population(jax.random.PRNGKey(cfg.seed), cfg.gp, cfg.population, False, seeds)
 
@@ -243,14 +268,15 @@ def c_outcomes(
 ) -> dict[str, np.ndarray]:
     """Open-loop programs on flat ground in MuJoCo C under `sim`, scored as MJX scores them:
     f64[N] forward and lateral torso displacement (m), frozen at a fall, and bool[N] fell
-    (SimConfig's fall rule, checked at every physics step). `chunk` individuals at a time
+    (SimConfig's fall rule, checked at every physics step), and f64[N] done_share, the share
+    of physics steps after the fall. `chunk` individuals at a time
     bound the memory of the recorded states."""
     pool = _CPool(sim, threads)
     steps = round(horizon / sim.cpg.control_dt)
     commands = open_loop_controls(programs, steps, sim, gp)
     n_sub = sim.n_substeps(pool.m)
     x0 = pool.state0[_TORSO_POS]
-    out: dict[str, list[np.ndarray]] = {"forward": [], "lateral": [], "fell": []}
+    out: dict[str, list[np.ndarray]] = {"forward": [], "lateral": [], "fell": [], "done_share": []}
     for lo in range(0, commands.shape[0], chunk):
         ctrl = np.repeat(commands[lo : lo + chunk], n_sub, axis=1)
         state = np.zeros((ctrl.shape[0], ctrl.shape[1], pool.state0.size))
@@ -266,6 +292,7 @@ def c_outcomes(
         out["forward"].append(last[:, 0] - x0[0])
         out["lateral"].append(last[:, 1] - x0[1])
         out["fell"].append(fell)
+        out["done_share"].append(np.where(fell, 1 - (end + 1) / state.shape[1], 0.0))
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
@@ -300,34 +327,35 @@ def bench_fidelity(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
         print(f"[bench] fidelity: MuJoCo C, {name}, {n_valid} individuals", flush=True)
         sims[name] = c_outcomes(chosen, horizon, sim, cfg.gp, cfg.c_threads)
 
-    def score(o):  # eq. 8 of the one stage; every individual compared is valid
-        f = fitness(
-            *(o[k][:, None] for k in ("forward", "lateral", "fell")),
-            np.zeros(n_valid, bool),
-            sc.c_fall,
-            sc.c_nan,
-        )
-        return np.asarray(f)
-
     ref = sims["c_reference"]
     out: dict[str, Any] = {"valid": n_valid, "population": int(valid.size)}
     for name in ("mjx", "c"):
-        o = sims[name]
-        err = np.abs(o["forward"] - ref["forward"])
-        out[name] = {
-            "median_abs_forward_error_m": float(np.median(err)),
-            "p90_abs_forward_error_m": float(np.quantile(err, 0.9)),
-            "same_fall": float(np.mean(o["fell"] == ref["fell"])),
-            "fitness_rank_correlation": float(
-                np.corrcoef(_ranks(score(o)), _ranks(score(ref)))[0, 1]
-            ),
-        }
+        out[name] = fidelity_stats(sims[name], ref, sc)
     out["reference_falls"] = float(np.mean(ref["fell"]))
     out["valid_index"] = np.flatnonzero(valid).tolist()
     out["outcomes"] = {  # per valid individual, for plots and closer looks
         name: {k: v.tolist() for k, v in o.items()} for name, o in sims.items()
     }
     return out
+
+
+def fidelity_stats(o: dict[str, np.ndarray], ref: dict[str, np.ndarray], sc: Any) -> dict:
+    """Outcomes `o` (forward, lateral f[N], fell bool[N]) against the reference's: forward
+    error (m) median and p90, the share with the same fall outcome, and the Spearman rank
+    correlation of eq.-8 fitness of scenario `sc`'s one stage (every individual valid)."""
+    n = ref["forward"].shape[0]
+
+    def score(x: dict[str, np.ndarray]) -> np.ndarray:
+        args = (x[k][:, None] for k in ("forward", "lateral", "fell"))
+        return np.asarray(fitness(*args, np.zeros(n, bool), sc.c_fall, sc.c_nan))
+
+    err = np.abs(o["forward"] - ref["forward"])
+    return {
+        "median_abs_forward_error_m": float(np.median(err)),
+        "p90_abs_forward_error_m": float(np.quantile(err, 0.9)),
+        "same_fall": float(np.mean(o["fell"] == ref["fell"])),
+        "fitness_rank_correlation": float(np.corrcoef(_ranks(score(o)), _ranks(score(ref)))[0, 1]),
+    }
 
 
 def transfer_worlds(cfg: BenchConfig, horizon: float) -> Any:
@@ -623,6 +651,7 @@ def machine() -> dict[str, str]:
         "jax_device": str(jax.devices()[0].device_kind),
         "jax": jax.__version__,
         "mujoco": mujoco.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
 
 
@@ -657,6 +686,14 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             out["physics"] = bench_physics(cfg)
         elif part == "transfer":
             out["transfer"] = bench_transfer(cfg, programs, horizon)
+        elif part == "levers":
+            out["levers"] = speedbench.bench_levers(cfg)
+        elif part == "lever_fidelity":
+            out["lever_fidelity"] = speedbench.bench_lever_fidelity(cfg, programs, horizon)
+        elif part == "throughput":
+            out["throughput"] = speedbench.bench_throughput(cfg)
+        elif part == "profile":
+            out["profile"] = speedbench.bench_profile(cfg)
     if "mjx" in out and "median_s" in out.get("c", {}):
         out["mjx_over_c"] = out["mjx"]["sim_seconds_per_s"] / out["c"]["sim_seconds_per_s"]
     return out
@@ -740,6 +777,7 @@ def table(res: dict[str, Any]) -> str:
                 f"forward {t['median_forward_m']:.3f} m, |lateral| median "
                 f"{t['median_abs_lateral_m']:.3f} m, p90 {t['p90_abs_lateral_m']:.3f} m"
             )
+    lines += speedbench.tables(res)
     if "mjx_over_c" in res:
         lines.append(f"MJX / MuJoCo C throughput: {res['mjx_over_c']:.2f}x")
     return "\n".join(lines)
