@@ -41,7 +41,7 @@ from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation
 from mjxgp.gp.bench import interpreter_throughput
 from mjxgp.sim import SCENARIOS, SimConfig, gait, make_evaluator
 from mjxgp.sim.fitness import fitness
-from mjxgp.sim.model import MODEL_PATH, robot_index
+from mjxgp.sim.model import robot_index, robot_spec
 from mjxgp.sim.openloop import open_loop_controls
 from mjxgp.sim.physics import build_model, fallen, initial_data
 from mjxgp.sim.randomise import TRANSFER_STREAM, RobustConfig, draw_worlds, nominal
@@ -517,7 +517,7 @@ def physics_variants(sim: SimConfig) -> dict[str, mujoco.MjModel]:
     base = build_model(sim)
 
     def variant(pairs: bool, servo: bool) -> mujoco.MjModel:
-        spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+        spec = robot_spec(sim.fixed_arms)
         if not pairs:
             for p in [p for p in spec.pairs if p.classname.name == "leg_leg"]:
                 spec.delete(p)

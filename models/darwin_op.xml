@@ -67,9 +67,11 @@
   <compiler angle="radian" autolimits="true"/>
 
   <!-- [P]: Newton with 1 iteration skips the solver loop under MJX; ls_iterations costs time
-       linearly under vmap; eulerdamp off. Checked against MuJoCo C at default settings in
-       tests/test_sim_reference.py and BENCHMARKS.md. -->
-  <option timestep="0.004" iterations="1" ls_iterations="5" solver="Newton" cone="pyramidal">
+       linearly under vmap (no early exit), so 3 instead of [P]'s 5 (issue 16: it passed the
+       fidelity check against 1 ms, 100/50 iterations; CG at 1 iteration did not, the robot
+       falls); eulerdamp off. Checked against MuJoCo C at accurate settings in
+       tests/test_sim_rollout.py and BENCHMARKS.md. -->
+  <option timestep="0.004" iterations="1" ls_iterations="3" solver="Newton" cone="pyramidal">
     <flag eulerdamp="disable"/>
   </option>
 

@@ -30,7 +30,14 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from mjxgp.sim.model import FOOT_SPHERES, MODEL_PATH, TORSO, robot_model, robot_spec
+from mjxgp.sim.model import (
+    DEFAULT_FIXED_ARMS,
+    FOOT_SPHERES,
+    MODEL_PATH,
+    TORSO,
+    robot_model,
+    robot_spec,
+)
 
 BACKENDS = ("egl", "osmesa")
 INSTALL_HINT = (
@@ -74,7 +81,10 @@ def ground_grid(qpos: np.ndarray) -> np.ndarray:
 
 
 def visual_spec(
-    ground_x: np.ndarray, ground_h: np.ndarray, path: Path = MODEL_PATH, fixed_arms: bool = False
+    ground_x: np.ndarray,
+    ground_h: np.ndarray,
+    path: Path = MODEL_PATH,
+    fixed_arms: bool = DEFAULT_FIXED_ARMS,
 ):
     """mujoco.MjSpec of the robot model (arms welded if ``fixed_arms``: sim.fixed_arms) with
     the drawn terrain (see the module docstring).

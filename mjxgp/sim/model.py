@@ -33,7 +33,10 @@ SPEED_LIMIT = "servo_no_load_speed"  # <numeric> in the model: the MX-28's no-lo
 # The leg geoms that collide with the other leg (models/darwin_op.xml, "Leg self-collision")
 LEG_GEOMS: tuple[str, ...] = ("thigh", "shank", "foot")
 # The joints the paper's programs never drive: the head and the arms, held by their servos at
-# 0 rad (the actuators' ctrl stays 0). sim.fixed_arms welds them there (weld_arms).
+# 0 rad (the actuators' ctrl stays 0). sim.fixed_arms welds them there (weld_arms); the
+# default since issue 16, where welded arms passed the fidelity check against the servo-held
+# robot in MuJoCo C at 1 ms (BENCHMARKS.md, "Issue 16").
+DEFAULT_FIXED_ARMS = True
 ARM_HEAD_JOINTS: tuple[str, ...] = (
     "head_pan",
     "head_tilt",

@@ -16,7 +16,13 @@ import mujoco
 import numpy as np
 
 from mjxgp.sim.cpg import CPGConfig, initial_z, leg_targets
-from mjxgp.sim.model import RobotIndex, default_model, robot_index, robot_model
+from mjxgp.sim.model import (
+    DEFAULT_FIXED_ARMS,
+    RobotIndex,
+    default_model,
+    robot_index,
+    robot_model,
+)
 from mjxgp.sim.randomise import RobustConfig
 from mjxgp.sim.terrain import contact_planes, height, terrain_id
 
@@ -33,7 +39,8 @@ DISABLE_FLAGS = {
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Simulation settings. None means "as in models/darwin_op.xml" (timestep 4 ms, Newton,
-    1 iteration, 5 line-search iterations, eulerdamp off: MuJoCo Playground's OP3 settings).
+    1 iteration, 3 line-search iterations, eulerdamp off: MuJoCo Playground's OP3 settings
+    with issue 16's line search). By default the head and arms are welded (fixed_arms).
 
     A fall (v_fall) is the torso's origin dropping below `fall_height` m above the ground
     under it, or the torso's up axis tilting more than `fall_tilt_deg` from vertical. At a
@@ -49,9 +56,10 @@ class SimConfig:
     # where the fidelity check against MuJoCo C at accurate settings passes.
     # Weld the head and arms at the pose their servos hold (model.weld_arms): the paper evolves
     # leg programs only; 18 DoF instead of 26, a smaller mass matrix and fewer constraint rows.
-    fixed_arms: bool = False
+    fixed_arms: bool = DEFAULT_FIXED_ARMS
     # "newton" or "cg" (none: the model's). Newton factors an nv x nv Hessian every step; CG
-    # only multiplies by the mass matrix, so it is cheaper per iteration at 1 iteration.
+    # is cheaper per iteration, but at 1 iteration it leaves the contacts unconverged: the
+    # robot falls (issue 16's fidelity check), so Newton stays.
     solver: str | None = None
     # "pyramidal" (2 (condim - 1) rows per contact) or "elliptic" (condim rows, cone projection)
     cone: str | None = None

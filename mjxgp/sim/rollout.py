@@ -246,7 +246,8 @@ def substeps(
     (sim.robust's delayed command) is applied before step i; `model` = (full, quiet) models
     of a perturbed world. The sensors are computed in the last step only (the one the
     controller reads) unless sim.sensors_each_substep; they never feed the physics, so the
-    states are the same. Returns the state and, when recording, servo_stats per step."""
+    states are the same up to float32 round-off (the loop compiles differently). Returns the
+    state and, when recording, servo_stats per step."""
     full, quiet = model if model is not None else (pl.mx, pl.mx_quiet)
 
     def one(dd: mjx.Data, i: jax.Array, mx: mjx.Model):
