@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -16,15 +17,31 @@ import mujoco
 import numpy as np
 
 from mjxgp.sim.cpg import CPGConfig, initial_z, leg_targets
-from mjxgp.sim.model import RobotIndex, default_model, robot_index
+from mjxgp.sim.model import (
+    DEFAULT_FIXED_ARMS,
+    RobotIndex,
+    default_model,
+    robot_index,
+    robot_model,
+)
 from mjxgp.sim.randomise import RobustConfig
 from mjxgp.sim.terrain import contact_planes, height, terrain_id
+
+# Names of the solver settings SimConfig may override (MuJoCo's enums)
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+DISABLE_FLAGS = {
+    n.removeprefix("mjDSBL_").lower(): int(getattr(mujoco.mjtDisableBit, n))
+    for n in dir(mujoco.mjtDisableBit)
+    if n.startswith("mjDSBL_")
+}
 
 
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Simulation settings. None means "as in models/darwin_op.xml" (timestep 4 ms, Newton,
-    1 iteration, 5 line-search iterations, eulerdamp off: MuJoCo Playground's OP3 settings).
+    1 iteration, 3 line-search iterations, eulerdamp off: MuJoCo Playground's OP3 settings
+    with issue 16's line search). By default the head and arms are welded (fixed_arms).
 
     A fall (v_fall) is the torso's origin dropping below `fall_height` m above the ground
     under it, or the torso's up axis tilting more than `fall_tilt_deg` from vertical. At a
@@ -38,8 +55,42 @@ class SimConfig:
     iterations: int | None = dataclasses.field(
         default=None, metadata={"help": "constraint solver iterations; none: the model's (1)"}
     )
+    # MJX's line search runs all ls_iterations under vmap (no early exit): cost is linear in it
     ls_iterations: int | None = dataclasses.field(
-        default=None, metadata={"help": "solver line-search iterations; none: the model's (5)"}
+        default=None, metadata={"help": "solver line-search iterations; none: the model's (3)"}
+    )
+    # Speed levers of issue 16 (BENCHMARKS.md, "Issue 16"): each is adopted as a default only
+    # where the fidelity check against MuJoCo C at accurate settings passes.
+    fixed_arms: bool = dataclasses.field(
+        default=DEFAULT_FIXED_ARMS,
+        metadata={
+            "help": "weld the head and arms at the pose their servos hold (the paper evolves "
+            "leg programs only): 18 DoF instead of 26"
+        },
+    )
+    # Newton factors an nv x nv Hessian every step; CG is cheaper per iteration, but at 1
+    # iteration it leaves the contacts unconverged: the robot falls (issue 16), so Newton stays.
+    solver: Literal["newton", "cg"] | None = dataclasses.field(
+        default=None, metadata={"help": "constraint solver; none: the model's (newton)"}
+    )
+    cone: Literal["pyramidal", "elliptic"] | None = dataclasses.field(
+        default=None, metadata={"help": "friction cone; none: the model's (pyramidal)"}
+    )
+    disable: tuple[str, ...] = dataclasses.field(
+        default=(),
+        metadata={
+            "help": "MuJoCo disable flags, mjtDisableBit names without mjDSBL_ in lower case, "
+            "e.g. [limit]; the model's own (eulerdamp) stay set"
+        },
+    )
+    # Sensors never feed the physics, so the states are the same either way; off saves MJX's
+    # sensor stage in n_sub - 1 of n_sub steps (float32 round-off differs slightly).
+    sensors_each_substep: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "compute the sensors in every physics step, not only in a control "
+            "period's last (the one the controller reads)"
+        },
     )
     substep_unroll: int = dataclasses.field(
         default=1,
@@ -72,6 +123,13 @@ class SimConfig:
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise ValueError(f"sim.{name} must be >= 1 (or none: the model's), got {v}")
+        if self.solver is not None and self.solver not in SOLVERS:
+            raise ValueError(f"sim.solver must be one of {list(SOLVERS)} or none: {self.solver}")
+        if self.cone is not None and self.cone not in CONES:
+            raise ValueError(f"sim.cone must be one of {list(CONES)} or none, got {self.cone}")
+        bad = [f for f in self.disable if f not in DISABLE_FLAGS]
+        if bad:
+            raise ValueError(f"sim.disable: unknown {bad}; choices: {sorted(DISABLE_FLAGS)}")
         if not math.isfinite(self.fall_height):
             raise ValueError(f"sim.fall_height must be a finite height (m), got {self.fall_height}")
         if not 0 < self.fall_tilt_deg <= 180:
@@ -90,19 +148,28 @@ class SimConfig:
 
 
 def build_model(sim: SimConfig) -> mujoco.MjModel:
-    """A copy of the robot model with SimConfig's overrides applied."""
-    return apply_overrides(copy.copy(default_model()), sim)  # MjModel's copy is a deep copy
+    """A copy of the robot model (with the arms welded if sim.fixed_arms) with SimConfig's
+    overrides applied."""
+    # MjModel's copy is a deep copy
+    return apply_overrides(copy.copy(robot_model(sim.fixed_arms)), sim)
 
 
 def apply_overrides(m: mujoco.MjModel, sim: SimConfig) -> mujoco.MjModel:
     """``m`` (changed in place) with SimConfig's solver overrides; also for models compiled
-    from an MjSpec of the robot, such as the viewer's with its drawn terrain."""
+    from an MjSpec of the robot, such as the viewer's with its drawn terrain (sim.fixed_arms
+    is the spec's: mjxgp.sim.model.robot_spec)."""
     if sim.timestep is not None:
         m.opt.timestep = sim.timestep
     if sim.iterations is not None:
         m.opt.iterations = sim.iterations
     if sim.ls_iterations is not None:
         m.opt.ls_iterations = sim.ls_iterations
+    if sim.solver is not None:
+        m.opt.solver = SOLVERS[sim.solver]
+    if sim.cone is not None:
+        m.opt.cone = CONES[sim.cone]
+    for flag in sim.disable:
+        m.opt.disableflags |= DISABLE_FLAGS[flag]
     return m
 
 
