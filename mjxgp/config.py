@@ -184,6 +184,22 @@ def from_dict(tree: Mapping[str, Any]) -> TrainConfig:
     return validate(apply(TrainConfig(), flatten(tree)))
 
 
+# What a config.json written before issue 16 meant by its sim settings: the arms servo-held,
+# sensors computed in every physics step, and (as null) the model's line search of then, 5.
+PRE_ISSUE16_SIM = {"fixed_arms": False, "sensors_each_substep": True, "ls_iterations": 5}
+
+
+def before_issue16(tree: dict[str, Any]) -> dict[str, Any]:
+    """A stored config tree with the physics it was run with: one from before issue 16 (no
+    ``sim.fixed_arms``) gets :data:`PRE_ISSUE16_SIM` where it relied on a default, so it
+    resumes and replays the robot it evolved on, not today's defaults."""
+    sim = tree.get("sim")
+    if not isinstance(sim, dict) or "fixed_arms" in sim:
+        return tree
+    old = {k: v for k, v in PRE_ISSUE16_SIM.items() if sim.get(k) is None}
+    return {**tree, "sim": {**sim, **old}}
+
+
 def parse_stored(text: str, where: str) -> TrainConfig:
     """The TrainConfig of a stored ``config.json`` text; ConfigError naming ``where`` (the
     file) if it is empty, not JSON, not a table or holds a bad setting."""
@@ -196,7 +212,7 @@ def parse_stored(text: str, where: str) -> TrainConfig:
         raise ConfigError(f"{where}: not a table of settings (got {type(tree).__name__})")
     tree = {k: v for k, v in tree.items() if k != PHYSICS_RECORD}
     try:
-        return from_dict(tree)
+        return from_dict(before_issue16(tree))
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
 

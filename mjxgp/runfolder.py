@@ -158,6 +158,10 @@ def physics_record(sim: SimConfig) -> dict[str, Any]:
         "iterations": int(m.opt.iterations),
         "ls_iterations": int(m.opt.ls_iterations),
         "solver": mujoco.mjtSolver(m.opt.solver).name,
+        "cone": mujoco.mjtCone(m.opt.cone).name,
+        "disableflags": int(m.opt.disableflags),
+        "dof": int(m.nv),  # 26 servo-held, fewer with sim.fixed_arms
+        "sensors_each_substep": bool(sim.sensors_each_substep),
         "model": MODEL_PATH.name,
         "model_sha256": hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest(),
     }

@@ -18,6 +18,7 @@ from mjxgp import config as C
 from mjxgp import evolve, runfolder, train
 from mjxgp.analysis import load_run
 from mjxgp.evolve.testing import make_fake_evaluate
+from mjxgp.sim import SimConfig
 from mjxgp.sim.model import MODEL_PATH
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -142,6 +143,10 @@ def test_committed_runs_load_with_a_warning(folder: str, capsys) -> None:
     run = load_run(ROOT / folder)
     assert run.solutions and run.metrics and run.generation == run.metrics[-1]["generation"] + 1
     assert "physics was not recorded" in capsys.readouterr().err
+    # made before issue 16: replayed and resumed on the robot it evolved on, not today's
+    sim = run.cfg.sim
+    assert not sim.fixed_arms and sim.sensors_each_substep and sim.ls_iterations == 5
+    assert SimConfig().fixed_arms and not SimConfig().sensors_each_substep
 
 
 # in a fresh process, as a report is: one that saved checkpoints before reads differently
