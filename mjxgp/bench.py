@@ -23,7 +23,6 @@ import operator
 import os
 import platform
 import statistics
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
@@ -47,6 +46,7 @@ from mjxgp.sim.randomise import TRANSFER_STREAM, RobustConfig, draw_worlds, nomi
 from mjxgp.sim.reference import ACCURATE, simulate_stage
 from mjxgp.sim.rollout import lowered_rhs
 from mjxgp.sim.terrain import terrain_id
+from mjxgp.timing import interleaved, timed
 
 PARTS = (
     "mjx",
@@ -197,26 +197,6 @@ class BenchConfig:
         if bad:
             raise ValueError(f"parts: unknown {sorted(bad)}; choices: {list(PARTS)}")
         speedbench.check_settings(self)
-
-
-def timed(fn: Callable[[], Any], repeats: int) -> dict[str, float]:
-    """First call (compile included) apart, then the median and min of `repeats` calls."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    med = statistics.median(times)
-    return {
-        "first_call_s": first,
-        "compile_s": max(first - med, 0.0),
-        "median_s": med,
-        "min_s": min(times),
-        "times_s": times,
-    }
 
 
 def population(cfg: BenchConfig) -> Any:
@@ -653,12 +633,7 @@ def bench_physics(cfg: BenchConfig) -> dict[str, Any]:
             calls[name, "mjx", n] = _physics_mjx(m, d0, n, steps)
             calls[name, "c", n] = _physics_c(m, d0, n, steps, threads)
             calls[name, "c", n]()  # warm-up (thread pool, caches)
-    times: dict[tuple[str, str, int], list[float]] = {k: [] for k in calls}
-    for _ in range(cfg.repeats):
-        for key, call in calls.items():
-            t0 = time.perf_counter()
-            call()
-            times[key].append(time.perf_counter() - t0)
+    times = interleaved(calls, cfg.repeats)
     for (name, sim, n), ts in times.items():
         rows[name][f"{sim}_{n}"] = {
             "median_s": statistics.median(ts),

@@ -33,6 +33,7 @@ import numpy as np
 
 from mjxgp.sim import SCENARIOS, SimConfig, make_evaluator
 from mjxgp.sim.physics import build_model, initial_data
+from mjxgp.timing import interleaved, timed
 
 # issue 16's starting point, spelled out so that "as_is" keeps meaning it when defaults change
 AS_IS: Mapping[str, Any] = {
@@ -166,12 +167,7 @@ def bench_levers(cfg: Any) -> dict[str, Any]:
         calls[name, "mjx", n] = lambda e=exe, x=inputs[name, n]: jax.block_until_ready(e(x).qpos)
         calls[name, "mjx", n]()  # warm-up
     calls.update(c_calls)
-    times: dict[tuple[str, str, int], list[float]] = {k: [] for k in calls}
-    for _ in range(cfg.repeats):  # in turn, so that a load change falls on every lever alike
-        for key, call in calls.items():
-            t0 = time.perf_counter()
-            call()
-            times[key].append(time.perf_counter() - t0)
+    times = interleaved(calls, cfg.repeats)  # in turn: a load change falls on every lever alike
     for (name, sim, n), ts in times.items():
         k = rows[name]["steps"] if sim == "mjx" else steps
         rows[name][f"{sim}_{n}"] = {
@@ -350,12 +346,8 @@ def bench_throughput(cfg: Any) -> dict[str, Any]:
                 buffers = (
                     mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
                 )
-            t = []
-            for _ in range(cfg.repeats + 1):  # the first is a warm-up
-                t0 = time.perf_counter()
-                jax.block_until_ready(compiled(dx).qpos)
-                t.append(time.perf_counter() - t0)
-            med = statistics.median(t[1:])
+            t = timed(lambda c=compiled, x=dx: c(x).qpos, cfg.repeats)  # first: a warm-up
+            med = t["median_s"]
             stats = jax.devices()[0].memory_stats() or {}
             rows.append(
                 {
@@ -365,7 +357,7 @@ def bench_throughput(cfg: Any) -> dict[str, Any]:
                     "physics_steps_per_s": n * done / med,
                     "buffer_bytes_per_world": None if buffers is None else buffers / n,
                     "peak_device_bytes": stats.get("peak_bytes_in_use"),
-                    "times_s": t[1:],
+                    "times_s": t["times_s"],
                 }
             )
             del compiled, dx

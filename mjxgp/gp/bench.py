@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxgp.timing import repeat_times
+
 from .init import init_population, ramped_half_and_half
 from .interpreter import evaluate_batch, evaluate_lowered, lower
 from .operators import next_generation, next_generation_with_stats
@@ -65,11 +67,7 @@ def interpreter_throughput(
     t0 = time.perf_counter()
     f(progs, x).block_until_ready()
     compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        f(progs, x).block_until_ready()
-        times.append(time.perf_counter() - t0)
+    times = repeat_times(lambda: f(progs, x), repeats)
     med = statistics.median(times)
     return {
         "n_programs": n_programs,
@@ -128,11 +126,7 @@ def _memory(exe: Any) -> dict[str, int | None]:
 
 
 def _timed(f: Callable[[], Any], repeats: int) -> dict[str, float]:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f())
-        times.append(time.perf_counter() - t0)
+    times = repeat_times(f, repeats)  # compiled ahead (_compiled): no warm-up call
     return {"median_s": statistics.median(times), "min_s": min(times), "times_s": times}
 
 
