@@ -379,6 +379,119 @@ def world_start(pl: Plant, model: mjx.Model, d: mjx.Data, pose: jax.Array, terra
     return mjx.forward(model, d.replace(qpos=qpos.at[2].add(lift)))
 
 
+@dataclasses.dataclass(frozen=True)
+class Stages:
+    """The scenario's stages as the evaluation loop sees them (constants under jit)."""
+
+    start: mjx.Data  # [S, ...] each stage's start state, on its terrain
+    terrains: jax.Array  # int32[S] terrain ids
+    steps: int  # control periods per stage
+
+
+def make_stages(pl: Plant, scenario: Scenario) -> Stages:
+    """The Stages of `scenario` for the robot of `pl`."""
+    m, cpg = pl.m, pl.sim.cpg
+    steps = round(scenario.duration_s / cpg.control_dt)
+    terrains = jnp.asarray([terrain_id(t) for t in scenario.terrains], jnp.int32)
+    starts = [mjx.put_data(m, initial_data(m, t, cpg)) for t in scenario.terrains]
+    start = jax.tree.map(lambda *xs: jnp.stack(xs), *starts)  # [S, ...]
+    return Stages(start=start, terrains=terrains, steps=steps)
+
+
+def world_sharding(devices: Sequence[jax.Device]) -> Callable[[Any], Any]:
+    """`shard(tree)`: constrain a tree's leading (individual) axis to be split over `devices`;
+    the identity on one device."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("worlds",))
+    by_world = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("worlds"))
+
+    def shard(tree: Any) -> Any:
+        if len(devices) == 1:
+            return tree
+        return jax.lax.with_sharding_constraint(tree, by_world)
+
+    return shard
+
+
+def pad_individuals(tree: Any, n_devices: int) -> Any:
+    """`tree` (leading axis N) with its last individual repeated up to a multiple of
+    `n_devices`, so every device gets as many worlds; the copies are dropped from results."""
+    n_real = jax.tree.leaves(tree)[0].shape[0]
+    pad = -n_real % n_devices
+    if not pad:
+        return tree
+    return jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), tree)
+
+
+def fresh_worlds(data: mjx.Data, batch: tuple[int, ...], cpg: Any, per_stage: bool) -> _World:
+    """Worlds [*batch] at their start: the initial posture, nothing moved, fallen or invalid.
+
+    `per_stage`: `data` holds one start state per stage ([S, ...]), shared by the individuals
+    (batch = (N, S)); otherwise every world's own ([*batch, ...], sim.robust), kept as its
+    `start`."""
+    z0 = initial_z(cpg)
+    if per_stage:
+        data = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch[0], *a.shape)), data)
+    return _World(
+        data=data,
+        z=jnp.broadcast_to(z0, (*batch, *z0.shape)),
+        disp=jnp.zeros((*batch, 2)),
+        done=jnp.zeros(batch, bool),
+        fell=jnp.zeros(batch, bool),
+        invalid=jnp.zeros(batch, bool),
+        start=None if per_stage else data,
+    )
+
+
+def nominal_result(
+    w: _World, rec: tuple | None, n_real: int, scenario: Scenario, record: bool
+) -> EvalResult:
+    """The EvalResult of worlds [N + pad, S] after the last period (rec: the scanned
+    Trajectory rows [T, N + pad, S, ...] when recording); padding dropped."""
+    w = jax.tree.map(lambda a: a[:n_real], w)
+    forward, lateral = w.disp[..., 0], w.disp[..., 1]
+    invalid = jnp.any(w.invalid, axis=-1)
+    traj = None
+    if record:
+        # scan stacks time first: [T, N, S, ...] -> [N, S, T, ...]
+        traj = Trajectory(*(jnp.moveaxis(r[:, :n_real], 0, 2) for r in rec))
+    return EvalResult(
+        fitness=fitness(forward, lateral, w.fell, invalid, scenario.c_fall, scenario.c_nan),
+        forward=forward,
+        lateral=lateral,
+        fell=w.fell,
+        invalid=invalid,
+        trajectory=traj,
+    )
+
+
+def robust_result(w: _World, n_real: int, scenario: Scenario, robust: RobustConfig) -> EvalResult:
+    """The EvalResult of perturbed worlds [N + pad, S, k] after the last period: eq. 8 per
+    world column, aggregated over the k columns (randomise.aggregate); padding dropped."""
+    s, k = scenario.n_stages, robust.k
+    w = jax.tree.map(lambda a: a[:n_real], dataclasses.replace(w, data=None, start=None))
+    forward, lateral, fell = w.disp[..., 0], w.disp[..., 1], w.fell  # [N, S, k]
+    invalid = jnp.any(w.invalid, axis=1)  # [N, k]: v_nan of a column is any stage's
+    columns = lambda x: jnp.swapaxes(x, 1, 2).reshape(n_real * k, s)  # noqa: E731
+    f = fitness(
+        columns(forward),
+        columns(lateral),
+        columns(fell),
+        invalid.reshape(-1),
+        scenario.c_fall,
+        scenario.c_nan,
+    ).reshape(n_real, k)
+    fit, rep = aggregate(f, robust.aggregate, robust.quantile)
+    pick = lambda x: jnp.take_along_axis(x, rep[:, None, None], 2)[:, :, 0]  # noqa: E731
+    return EvalResult(
+        fitness=fit,
+        forward=pick(forward),
+        lateral=pick(lateral),
+        fell=pick(fell),
+        invalid=jnp.take_along_axis(invalid, rep[:, None], 1)[:, 0],
+        worlds=Worlds(f, forward, lateral, fell, invalid, rep),
+    )
+
+
 def make_evaluator(
     scenario: Scenario,
     sim: SimConfig | None = None,
@@ -413,33 +526,21 @@ def make_evaluator(
     if rhs is None:
         rhs, prepare = functools.partial(lowered_rhs, cfg=gp or GPConfig()), lower
     pl = make_plant(scenario, sim, feedback, record, rhs)
-    m, mx, cpg = pl.m, pl.mx, sim.cpg
-    steps = round(scenario.duration_s / cpg.control_dt)
-    terrains = jnp.asarray([terrain_id(t) for t in scenario.terrains], jnp.int32)
-    starts = [mjx.put_data(m, initial_data(m, t, cpg)) for t in scenario.terrains]
-    start = jax.tree.map(lambda *xs: jnp.stack(xs), *starts)  # [S, ...]
-
+    stages = make_stages(pl, scenario)
     devices = list(devices) if devices is not None else jax.local_devices()
-    mesh = jax.sharding.Mesh(np.array(devices), ("worlds",))
-    by_world = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("worlds"))
+    build = robust_evaluator if robust.enabled else nominal_evaluator
+    return build(pl, stages, scenario, prepare, world_sharding(devices), len(devices))
 
-    def shard(tree: Any) -> Any:
-        if len(devices) == 1:
-            return tree
-        return jax.lax.with_sharding_constraint(tree, by_world)
 
-    if robust.enabled:
-        return _robust(
-            (mx, nominal(m, pl.idx), start, terrains, steps),
-            scenario,
-            sim,
-            prepare,
-            functools.partial(robust_period, pl),
-            functools.partial(world_start, pl),
-            shard,
-            len(devices),
-        )
-
+def nominal_evaluator(
+    pl: Plant,
+    stages: Stages,
+    scenario: Scenario,
+    prepare: Callable[[Any], Any] | None,
+    shard: Callable[[Any], Any],
+    n_devices: int,
+) -> Callable[..., EvalResult]:
+    """make_evaluator's evaluation without sim.robust: worlds [N, S], one model."""
     # worlds: [N individuals, S stages]; params are shared by the stages of an individual
     over_stages = jax.vmap(functools.partial(control_period, pl), in_axes=(None, 0, 0, 0, None))
     over_worlds = jax.vmap(over_stages, in_axes=(0, None, None, 0, None))
@@ -447,80 +548,48 @@ def make_evaluator(
     @jax.jit
     def evaluate(params: Any, key: Any = None) -> EvalResult:
         n_real = jax.tree.leaves(params)[0].shape[0]
-        pad = -n_real % len(devices)
-        if pad:  # repeat the last individual; its copies are dropped below
-            params = jax.tree.map(
-                lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), params
-            )
+        params = pad_individuals(params, n_devices)
+        n = jax.tree.leaves(params)[0].shape[0]
         params = shard(params if prepare is None else prepare(params))
-        n = n_real + pad
-        s = scenario.n_stages
-        z0 = initial_z(cpg)
-        world = _World(
-            data=jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), start),
-            z=jnp.broadcast_to(z0, (n, s, *z0.shape)),
-            disp=jnp.zeros((n, s, 2)),
-            done=jnp.zeros((n, s), bool),
-            fell=jnp.zeros((n, s), bool),
-            invalid=jnp.zeros((n, s), bool),
-        )
+        world = fresh_worlds(stages.start, (n, scenario.n_stages), pl.sim.cpg, per_stage=True)
 
         def body(w, k):
-            w, rec = over_worlds(params, terrains, start, w, k)
+            w, rec = over_worlds(params, stages.terrains, stages.start, w, k)
             return shard(w), rec
 
-        w, rec = jax.lax.scan(body, shard(world), jnp.arange(steps))
-        w = jax.tree.map(lambda a: a[:n_real], w)
-        forward, lateral = w.disp[..., 0], w.disp[..., 1]
-        invalid = jnp.any(w.invalid, axis=-1)
-        traj = None
-        if record:
-            # scan stacks time first: [T, N, S, ...] -> [N, S, T, ...]
-            traj = Trajectory(*(jnp.moveaxis(r[:, :n_real], 0, 2) for r in rec))
-        return EvalResult(
-            fitness=fitness(forward, lateral, w.fell, invalid, scenario.c_fall, scenario.c_nan),
-            forward=forward,
-            lateral=lateral,
-            fell=w.fell,
-            invalid=invalid,
-            trajectory=traj,
-        )
+        w, rec = jax.lax.scan(body, shard(world), jnp.arange(stages.steps))
+        return nominal_result(w, rec, n_real, scenario, pl.record)
 
     return evaluate
 
 
-def _robust(
-    setup: tuple,
+def robust_evaluator(
+    pl: Plant,
+    stages: Stages,
     scenario: Scenario,
-    sim: SimConfig,
     prepare: Callable[[Any], Any] | None,
-    period: Callable,
-    world_start: Callable,
     shard: Callable[[Any], Any],
     n_devices: int,
 ) -> Callable[..., EvalResult]:
-    """make_evaluator's evaluation with sim.robust: worlds [N, S, k], each its own model.
-
-    setup: (mx, nominal, start states [S], terrain ids int32[S], control periods per stage);
-    `period` and `world_start` are make_evaluator's robust_period and world_start."""
-    mx, nom, start, terrains, steps = setup
-    robust, cpg = sim.robust, sim.cpg
+    """make_evaluator's evaluation with sim.robust: worlds [N, S, k], each its own model."""
+    mx, nom, robust, cpg = pl.mx, nominal(pl.m, pl.idx), pl.sim.robust, pl.sim.cpg
     s, k = scenario.n_stages, robust.k
     # the randomised fields are batched per world (in_axes 0), the rest of the model shared
     axes = jax.tree.map(lambda _: None, mx).tree_replace({f: 0 for f in MODEL_FIELDS})
     base = {f: getattr(mx, f) for f in MODEL_FIELDS}
+    period, start_of = functools.partial(robust_period, pl), functools.partial(world_start, pl)
     over_k = jax.vmap(period, in_axes=(None, None, axes, 0, None, 0))
     over_s = jax.vmap(over_k, in_axes=(None, 0, axes, 0, None, 0))
     over_n = jax.vmap(over_s, in_axes=(0, None, axes, 0, None, 0))
     starts = jax.vmap(  # [N, S, k]: stages read their own start and terrain
-        jax.vmap(jax.vmap(world_start, in_axes=(axes, None, 0, None)), in_axes=(axes, 0, 0, 0)),
+        jax.vmap(jax.vmap(start_of, in_axes=(axes, None, 0, None)), in_axes=(axes, 0, 0, 0)),
         in_axes=(axes, None, 0, None),
     )
     per_world = jax.vmap(jax.vmap(jax.vmap(lambda p: model_fields(jnp, base, p, nom))))
 
     @jax.jit
     def draw(keys: jax.Array) -> Perturbation:
-        return draw_worlds(keys, s, robust, nom, cpg.control_dt, steps)
+        return draw_worlds(keys, s, robust, nom, cpg.control_dt, stages.steps)
 
     def evaluate(params: Any, key: Any = None) -> EvalResult:
         """Drawn worlds and given ones share one compiled evaluation (`run`)."""
@@ -535,53 +604,19 @@ def _robust(
     @jax.jit
     def run(params: Any, pert: Perturbation) -> EvalResult:
         n_real = jax.tree.leaves(params)[0].shape[0]
-        pad = -n_real % n_devices
-        if pad:  # repeat the last individual; its copies are dropped below
-            params, pert = jax.tree.map(
-                lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), (params, pert)
-            )
+        params, pert = pad_individuals((params, pert), n_devices)
+        n = jax.tree.leaves(params)[0].shape[0]
         params = shard(params if prepare is None else prepare(params))
         pert = shard(pert)
-        n = n_real + pad
         model = mx.tree_replace(shard(per_world(pert)))
-        d0 = shard(starts(model, start, pert.pose, terrains))
-        z0 = initial_z(cpg)
-        world = _World(
-            data=d0,
-            z=jnp.broadcast_to(z0, (n, s, k, *z0.shape)),
-            disp=jnp.zeros((n, s, k, 2)),
-            done=jnp.zeros((n, s, k), bool),
-            fell=jnp.zeros((n, s, k), bool),
-            invalid=jnp.zeros((n, s, k), bool),
-            start=d0,
-        )
+        d0 = shard(starts(model, stages.start, pert.pose, stages.terrains))
+        world = fresh_worlds(d0, (n, s, k), cpg, per_stage=False)
 
         def body(w, t):
-            w, _ = over_n(params, terrains, model, w, t, pert)
+            w, _ = over_n(params, stages.terrains, model, w, t, pert)
             return shard(w), None
 
-        w, _ = jax.lax.scan(body, shard(world), jnp.arange(steps))
-        w = jax.tree.map(lambda a: a[:n_real], dataclasses.replace(w, data=None, start=None))
-        forward, lateral, fell = w.disp[..., 0], w.disp[..., 1], w.fell  # [N, S, k]
-        invalid = jnp.any(w.invalid, axis=1)  # [N, k]: v_nan of a column is any stage's
-        columns = lambda x: jnp.swapaxes(x, 1, 2).reshape(n_real * k, s)  # noqa: E731
-        f = fitness(
-            columns(forward),
-            columns(lateral),
-            columns(fell),
-            invalid.reshape(-1),
-            scenario.c_fall,
-            scenario.c_nan,
-        ).reshape(n_real, k)
-        fit, rep = aggregate(f, robust.aggregate, robust.quantile)
-        pick = lambda x: jnp.take_along_axis(x, rep[:, None, None], 2)[:, :, 0]  # noqa: E731
-        return EvalResult(
-            fitness=fit,
-            forward=pick(forward),
-            lateral=pick(lateral),
-            fell=pick(fell),
-            invalid=jnp.take_along_axis(invalid, rep[:, None], 1)[:, 0],
-            worlds=Worlds(f, forward, lateral, fell, invalid, rep),
-        )
+        w, _ = jax.lax.scan(body, shard(world), jnp.arange(stages.steps))
+        return robust_result(w, n_real, scenario, robust)
 
     return evaluate
