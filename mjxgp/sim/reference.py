@@ -96,6 +96,80 @@ _period_draws = jax.jit(period_draws, static_argnums=(2, 3))
 _RECORDED = tuple(f.name for f in dataclasses.fields(StageResult))[4:]
 
 
+def _read_sensors(
+    m: mujoco.MjModel,
+    d: mujoco.MjData,
+    idx: RobotIndex,
+    k: int,
+    n_sub: int,
+    sim: SimConfig,
+    feedback: bool,
+    p: Perturbation | None,
+) -> tuple[jax.Array, int]:
+    """(the normalised sensors f32[8] the controller reads in period k, the physics step of
+    the period's `n_sub` at which its command reaches the servos: 0 unless `p` delays it).
+    `p` adds its sensor noise; `feedback=False` reads zeros."""
+    accel = d.sensordata[idx.accel_adr : idx.accel_adr + 3].copy()
+    gyro = d.sensordata[idx.gyro_adr : idx.gyro_adr + 3].copy()
+    arrival = 0
+    if p is not None:
+        arrival, accel_noise, gyro_noise = _period_draws(p, np.int32(k), m.opt.timestep, n_sub)
+        arrival = int(arrival)
+        if p.noise[0] > 0:
+            accel += np.asarray(accel_noise)
+        if p.noise[1] > 0:
+            gyro += np.asarray(gyro_noise)
+    touch = jnp.asarray(d.sensordata[idx.touch_adr])
+    sensors = normalise_sensors(jnp.asarray(accel), jnp.asarray(gyro), touch, sim.cpg)
+    return (sensors if feedback else jnp.zeros_like(sensors)), arrival
+
+
+def _physics_period(
+    m: mujoco.MjModel,
+    d: mujoco.MjData,
+    idx: RobotIndex,
+    tid: int,
+    n_sub: int,
+    q: Any,
+    arrival: int,
+) -> list[tuple]:
+    """One control period's `n_sub` physics steps on terrain `tid`, advancing `d` in place: the
+    command `q` f32[2, 6] reaches the servos before step `arrival`, the ground is placed
+    before each step. Returns _servo_stats per step."""
+    stats = []
+    for i in range(n_sub):
+        if i == arrival:  # the command reaches the servos (at once without sim.robust)
+            d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()
+        place_ground(d, idx, tid)
+        mujoco.mj_step(m, d)
+        stats.append(_servo_stats(m, d, idx))
+    d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()  # arrived by the period's end
+    return stats
+
+
+def _period_row(
+    d: mujoco.MjData, idx: RobotIndex, cpg: Any, active: bool, inputs: Any, stats: list[tuple]
+) -> dict[str, Any]:
+    """One control period's recorded StageResult fields, from the state at its end and the
+    per-step _servo_stats."""
+    force, torque_share, speed_share, speed = zip(*stats, strict=True)
+    torso = idx.torso_body
+    return {
+        "active": active,
+        "com": d.subtree_com[torso].copy(),
+        "feet": d.xpos[idx.foot_bodies].copy(),
+        "touch": d.sensordata[idx.touch_adr] > cpg.touch_threshold,
+        "qpos": d.qpos.copy(),
+        "feet_torso": (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3),
+        "inputs": np.asarray(inputs),
+        "leg_contact": np.mean(np.asarray(force) > 0),
+        "leg_force": max(force),
+        "torque_limited": np.mean(torque_share),
+        "speed_limited": np.mean(speed_share),
+        "joint_speed": np.max(speed, axis=0),
+    }
+
+
 def simulate_stage(
     rhs: RightHandSide,
     params: Any,
@@ -119,67 +193,29 @@ def simulate_stage(
     if p is not None:
         m = perturb_c_model(m, p, nominal(m, idx))
     d = initial_data(m, name, sim.cpg, pose=None if p is None else p.pose)
-    cpg = sim.cpg
-    n_sub = sim.n_substeps(m)
+    cpg, n_sub, torso = sim.cpg, sim.n_substeps(m), idx.torso_body
     steps = round(scenario.duration_s / cpg.control_dt)
     leg_range = jnp.asarray(idx.leg_range, jnp.float32)
-    start = d.xpos[idx.torso_body, :2].copy()
+    start = d.xpos[torso, :2].copy()
     z = initial_z(cpg)
     disp = np.zeros(2)
     fell = invalid = done = False
     rec: dict[str, list] = {f: [] for f in _RECORDED}
     for k in range(steps):
-        accel = d.sensordata[idx.accel_adr : idx.accel_adr + 3].copy()
-        gyro = d.sensordata[idx.gyro_adr : idx.gyro_adr + 3].copy()
-        arrival = 0
-        if p is not None:
-            arrival, accel_noise, gyro_noise = _period_draws(p, np.int32(k), m.opt.timestep, n_sub)
-            arrival = int(arrival)
-            if p.noise[0] > 0:
-                accel += np.asarray(accel_noise)
-            if p.noise[1] > 0:
-                gyro += np.asarray(gyro_noise)
-        sensors = normalise_sensors(
-            jnp.asarray(accel), jnp.asarray(gyro), jnp.asarray(d.sensordata[idx.touch_adr]), cpg
-        )
-        if not feedback:
-            sensors = jnp.zeros_like(sensors)
+        sensors, arrival = _read_sensors(m, d, idx, k, n_sub, sim, feedback, p)
         z, q, bad, inputs = _controller(rhs, params, z, np.int32(k), sensors, leg_range, cpg)
         if p is not None and k == p.push_step:  # the kick comes after the sensors were read
             d.qvel[0:2] += p.push
-        stats = []
-        for i in range(n_sub):
-            if i == arrival:  # the command reaches the servos (at once without sim.robust)
-                d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()
-            place_ground(d, idx, tid)
-            mujoco.mj_step(m, d)
-            stats.append(_servo_stats(m, d, idx))
-        d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()  # arrived by the period's end
-        force, torque_share, speed_share, speed = zip(*stats, strict=True)
+        stats = _physics_period(m, d, idx, tid, n_sub, q, arrival)
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         invalid = invalid or bool(bad) or not finite
-        if not finite:
-            done = True
-        torso = idx.torso_body
-        for name, value in (
-            ("active", not done),
-            ("com", d.subtree_com[torso].copy()),
-            ("feet", d.xpos[idx.foot_bodies].copy()),
-            ("touch", d.sensordata[idx.touch_adr] > cpg.touch_threshold),
-            ("qpos", d.qpos.copy()),
-            ("feet_torso", (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3)),
-            ("inputs", np.asarray(inputs)),
-            ("leg_contact", np.mean(np.asarray(force) > 0)),
-            ("leg_force", max(force)),
-            ("torque_limited", np.mean(torque_share)),
-            ("speed_limited", np.mean(speed_share)),
-            ("joint_speed", np.max(speed, axis=0)),
-        ):
-            rec[name].append(value)
+        done = done or not finite
+        for field, value in _period_row(d, idx, cpg, not done, inputs, stats).items():
+            rec[field].append(value)
         if done:
             continue
-        disp = d.xpos[idx.torso_body, :2] - start
-        if bool(_fallen(d.xpos[idx.torso_body], d.xmat[idx.torso_body][8], tid, sim)):
+        disp = d.xpos[torso, :2] - start
+        if bool(_fallen(d.xpos[torso], d.xmat[torso][8], tid, sim)):
             fell = done = True
         elif scenario.max_forward_m is not None and disp[0] >= scenario.max_forward_m:
             done = True
@@ -188,5 +224,5 @@ def simulate_stage(
         lateral=float(disp[1]),
         fell=fell,
         invalid=invalid,
-        **{name: np.array(values) for name, values in rec.items()},
+        **{f: np.array(values) for f, values in rec.items()},
     )
