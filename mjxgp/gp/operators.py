@@ -271,24 +271,9 @@ def next_generation_with_stats(
     vmap like next_generation: ``jax.vmap(next_generation_with_stats, in_axes=(0, 0, 0, None,
     0))`` gives Programs [R, P, 4, L] and stats fields f32[R].
     """
-    P = programs.ops.shape[0]
-    T, L = cfg.tournament_size, cfg.length
+    P, L = programs.ops.shape[0], cfg.length
     sensors = jnp.asarray(sensors, bool)
-    # all random words of the step in one threefry call (see tree.py: compile time)
-    layout = {
-        "tour_a": (T,),
-        "tour_b": (T,),
-        "flags": (6,),
-        "cx": _crossover_bits(cfg),
-        "mut": _mutation_bits(cfg),
-        "pm": (L,),
-    }
-    sizes = {name: math.prod(shape) for name, shape in layout.items()}
-    words = jax.random.bits(key, (P, sum(sizes.values())), jnp.uint32)
-    bits, at = {}, 0
-    for name, shape in layout.items():
-        bits[name] = words[:, at : at + sizes[name]].reshape(P, *shape)
-        at += sizes[name]
+    bits = _step_bits(key, P, cfg)
     flags = bits["flags"]
 
     a = _tournament(bits["tour_a"], fitness)
@@ -320,19 +305,56 @@ def next_generation_with_stats(
         order = jnp.argsort(-clean_fitness(fitness), stable=True)[:e]
         child = jax.tree.map(lambda c, x: c.at[:e].set(x[order]), child, programs)
 
-    # elites are overwritten above, so their (discarded) variation is not counted
+    return child, _variation_stats(child, e, do_cx, cx_why, do_mut, mut_why, L)
+
+
+def _step_bits(key: jax.Array, P: int, cfg: GPConfig) -> dict[str, jax.Array]:
+    """Every random word of one generation's variation, uint32[P, ...] per use: two
+    tournaments, six flags (crossover, mutation and point mutation: whether and which slot),
+    and the words of crossover, subtree mutation and point mutation. Drawn in one threefry call
+    (see tree.py: compile time)."""
+    T, L = cfg.tournament_size, cfg.length
+    layout = {
+        "tour_a": (T,),
+        "tour_b": (T,),
+        "flags": (6,),
+        "cx": _crossover_bits(cfg),
+        "mut": _mutation_bits(cfg),
+        "pm": (L,),
+    }
+    sizes = {name: math.prod(shape) for name, shape in layout.items()}
+    words = jax.random.bits(key, (P, sum(sizes.values())), jnp.uint32)
+    bits, at = {}, 0
+    for name, shape in layout.items():
+        bits[name] = words[:, at : at + sizes[name]].reshape(P, *shape)
+        at += sizes[name]
+    return bits
+
+
+def _variation_stats(
+    child: Programs,
+    e: int,
+    do_cx: jax.Array,
+    cx_why: list[jax.Array],
+    do_mut: jax.Array,
+    mut_why: list[jax.Array],
+    L: int,
+) -> VariationStats:
+    """The shares of the varied (non-elite) children whose crossover or mutation a limit
+    rejected, each reason apart (``*_why`` bool[P] each), and of the children near ``L``."""
+    P = child.ops.shape[0]
+    # elites are overwritten, so their (discarded) variation is not counted
     varied = jnp.arange(P) >= e
 
     def share(flag: jax.Array) -> jax.Array:
         return jnp.sum(flag & varied, dtype=jnp.float32) / max(P - e, 1)
 
     longest = jnp.max(jnp.sum(child.ops != PAD, axis=-1), axis=-1)  # [P]
-    stats = VariationStats(
+    return VariationStats(
         *(share(do_cx & w) for w in cx_why),
         *(share(do_mut & w) for w in mut_why),
         near_length_limit=jnp.mean(longest >= math.ceil(NEAR_LIMIT * L), dtype=jnp.float32),
     )
-    return child, stats
 
 
 next_generation_jit = jax.jit(next_generation, static_argnames=("cfg",))
