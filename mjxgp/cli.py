@@ -194,92 +194,132 @@ def is_none(text: str) -> bool:
 
 
 def coerce(value: Any, tp: Any, key: str) -> Any:
-    """Convert ``value`` (a command-line string, or a TOML/JSON value) to the field type ``tp``.
+    """Convert ``value`` (a command-line string, or a TOML/JSON value) to the field type ``tp``:
+    a union, a ``Literal``, a tuple or list of items, one of :data:`_SCALARS`, or any other
+    type by its constructor.
 
     Raises:
         ConfigError: naming ``key``, its type and the offending value.
     """
-
-    def fail(extra: str = "") -> ConfigError:
-        return ConfigError(
-            f"{key}: expected {type_name(tp)}, got {value!r}" + (f" ({extra})" if extra else "")
-        )
-
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if type(None) in args and (value is None or (isinstance(value, str) and is_none(value))):
-            return None
-        kinds = [a for a in args if a is not type(None)]
-        for a in kinds:
-            try:
-                return coerce(value, a, key)
-            except ConfigError as e:
-                why = e
-        if len(kinds) == 1:  # its own message says more ("is not one of ..."); none is allowed
-            raise ConfigError(f"{why}; or none" if len(args) > 1 else str(why)) from None
-        raise fail()
+        return _to_union(value, tp, key)
     if origin is typing.Literal:
-        options = typing.get_args(tp)
-        v = unquote(value) if isinstance(value, str) else value
-        for c in options:
-            if v == c or (isinstance(v, str) and not isinstance(c, str) and v == str(c)):
-                return c
-        raise ConfigError(f"{key}: {value!r} is not one of {', '.join(map(repr, options))}")
+        return _to_literal(value, tp, key)
     if origin in (tuple, list):
-        args = typing.get_args(tp)
-        items = _split_list(value) if isinstance(value, str) else value
-        if not isinstance(items, Sequence) or isinstance(items, str | bytes):
-            raise fail("a list such as [1,2]")
-        if len(args) == 2 and args[1] is Ellipsis:
-            elem_types = [args[0]] * len(items)
-        elif args:
-            if len(items) != len(args):
-                raise fail(f"{len(args)} items")
-            elem_types = list(args)
-        else:
-            elem_types = [Any] * len(items)
-        pairs = enumerate(zip(items, elem_types, strict=True))
-        conv = [coerce(v, t, f"{key}[{i}]") for i, (v, t) in pairs]
-        return tuple(conv) if origin is tuple else conv
-    if tp is Any:
-        return unquote(value) if isinstance(value, str) else value
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.strip().lower() in _TRUE | _FALSE:
-            return value.strip().lower() in _TRUE
-        raise fail("true or false")
-    if tp is int:
-        if isinstance(value, bool):
-            raise fail()
-        if isinstance(value, int):
-            return value
-        if isinstance(value, str) and re.fullmatch(r"[+-]?\d+", value.strip()):
-            return int(value)
-        raise fail("an integer")
-    if tp is float:
-        if isinstance(value, bool):
-            raise fail()
-        if isinstance(value, int | float):
-            return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                raise fail("a number") from None
-        raise fail("a number")
-    if tp is str:
-        if isinstance(value, str):
-            return unquote(value)
-        raise fail()
+        return _to_sequence(value, tp, key)
+    scalar = _SCALARS.get(tp)
+    if scalar is not None:
+        return scalar(value, tp, key)
     # Any other type (e.g. an enum or a custom class): try its constructor.
     if isinstance(tp, type) and isinstance(value, tp):
         return value
     try:
         return tp(unquote(value) if isinstance(value, str) else value)
     except Exception:
-        raise fail() from None
+        raise _mistyped(value, tp, key) from None
+
+
+def _mistyped(value: Any, tp: Any, key: str, extra: str = "") -> ConfigError:
+    """``key: expected <type>, got <value> (<extra>)``."""
+    more = f" ({extra})" if extra else ""
+    return ConfigError(f"{key}: expected {type_name(tp)}, got {value!r}{more}")
+
+
+def _to_union(value: Any, tp: Any, key: str) -> Any:
+    """The first member type that takes ``value``; none for an optional type's none."""
+    args = typing.get_args(tp)
+    if type(None) in args and (value is None or (isinstance(value, str) and is_none(value))):
+        return None
+    kinds = [a for a in args if a is not type(None)]
+    for a in kinds:
+        try:
+            return coerce(value, a, key)
+        except ConfigError as e:
+            why = e
+    if len(kinds) == 1:  # its own message says more ("is not one of ..."); none is allowed
+        raise ConfigError(f"{why}; or none" if len(args) > 1 else str(why)) from None
+    raise _mistyped(value, tp, key)
+
+
+def _to_literal(value: Any, tp: Any, key: str) -> Any:
+    """The choice ``value`` names (``2`` on the command line is the choice 2)."""
+    options = typing.get_args(tp)
+    v = unquote(value) if isinstance(value, str) else value
+    for c in options:
+        if v == c or (isinstance(v, str) and not isinstance(c, str) and v == str(c)):
+            return c
+    raise ConfigError(f"{key}: {value!r} is not one of {', '.join(map(repr, options))}")
+
+
+def _to_sequence(value: Any, tp: Any, key: str) -> tuple | list:
+    """``[1, 2]`` (or a TOML/JSON list) as ``tp``'s tuple or list, each item by its type."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    items = _split_list(value) if isinstance(value, str) else value
+    if not isinstance(items, Sequence) or isinstance(items, str | bytes):
+        raise _mistyped(value, tp, key, "a list such as [1,2]")
+    if len(args) == 2 and args[1] is Ellipsis:
+        elem_types = [args[0]] * len(items)
+    elif args:
+        if len(items) != len(args):
+            raise _mistyped(value, tp, key, f"{len(args)} items")
+        elem_types = list(args)
+    else:
+        elem_types = [Any] * len(items)
+    pairs = enumerate(zip(items, elem_types, strict=True))
+    conv = [coerce(v, t, f"{key}[{i}]") for i, (v, t) in pairs]
+    return tuple(conv) if origin is tuple else conv
+
+
+def _to_any(value: Any, tp: Any, key: str) -> Any:
+    return unquote(value) if isinstance(value, str) else value
+
+
+def _to_bool(value: Any, tp: Any, key: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, str) and value.strip().lower() in _TRUE | _FALSE:
+        return value.strip().lower() in _TRUE
+    raise _mistyped(value, tp, key, "true or false")
+
+
+def _to_int(value: Any, tp: Any, key: str) -> int:
+    if isinstance(value, bool):  # a bool is an int to Python, not to a setting
+        raise _mistyped(value, tp, key)
+    if isinstance(value, int):
+        return value
+    if isinstance(value, str) and re.fullmatch(r"[+-]?\d+", value.strip()):
+        return int(value)
+    raise _mistyped(value, tp, key, "an integer")
+
+
+def _to_float(value: Any, tp: Any, key: str) -> float:
+    if isinstance(value, bool):
+        raise _mistyped(value, tp, key)
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            raise _mistyped(value, tp, key, "a number") from None
+    raise _mistyped(value, tp, key, "a number")
+
+
+def _to_str(value: Any, tp: Any, key: str) -> str:
+    if isinstance(value, str):
+        return unquote(value)
+    raise _mistyped(value, tp, key)
+
+
+# The converters of the plain types: (value, type, key) -> value, or ConfigError naming key.
+_SCALARS: dict[Any, Callable[[Any, Any, str], Any]] = {
+    Any: _to_any,
+    bool: _to_bool,
+    int: _to_int,
+    float: _to_float,
+    str: _to_str,
+}
 
 
 def unknown_key(key: str, known: Sequence[str]) -> ConfigError:
