@@ -736,7 +736,109 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
     return out
 
 
+def _mjx_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    return [
+        f"{'mjx':<12} {r['median_s']:>10.3f} {r['compile_s']:>10.1f} "
+        f"{r['physics_steps_per_s']:>14.0f} steps/s {r['sim_seconds_per_s']:>8.1f} sim-s/s"
+    ]
+
+
+def _c_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    if "median_s" not in r:  # skipped: bench_c says why
+        return []
+    return [
+        f"{'c':<12} {r['median_s']:>10.3f} {'-':>10} "
+        f"{r['physics_steps_per_s']:>14.0f} steps/s {r['sim_seconds_per_s']:>8.1f} sim-s/s"
+        f"  ({r['threads']} threads)"
+    ]
+
+
+def _interpreter_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    return [
+        f"{'interpreter':<12} {r['median_s']:>10.4f} {r['compile_s']:>10.1f} "
+        f"{r['tokens_per_s']:>22.3g} tokens/s"
+    ]
+
+
+def _variation_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    return [
+        f"{'variation':<12} {r['median_s']:>10.4f} {r['compile_s']:>10.1f} "
+        f"{r['individuals_per_s']:>22.0f} indiv/s"
+    ]
+
+
+def _breakdown_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    return [
+        f"breakdown: full {r['full']['median_s']:.3f} s, zero-cost controller "
+        f"{r['zero_controller']['median_s']:.3f} s -> controller share "
+        f"{100 * r['controller_share']:.0f} %, interpreter share "
+        f"{100 * r['interpreter_share']:.0f} %"
+    ]
+
+
+def _scaling_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    return [
+        f"scaling {row['worlds']:>6} worlds: {row['step_latency_ms']:8.3f} ms/step "
+        f"{row['physics_steps_per_s']:>12.0f} steps/s"
+        for row in r["rows"]
+    ]
+
+
+def _fidelity_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    if "valid" not in r:  # skipped
+        return []
+    ref = res["config"]["reference"]
+    lines = [
+        f"fidelity against MuJoCo C at timestep {ref['timestep']} s, iterations "
+        f"{ref['iterations']}/{ref['ls_iterations']}; {r['valid']} valid of "
+        f"{r['population']}, reference falls {100 * r['reference_falls']:.0f} %:"
+    ]
+    for name in ("mjx", "c"):
+        f = r[name]
+        lines.append(
+            f"  {name:<4} |d forward| median {f['median_abs_forward_error_m']:.3f} m, "
+            f"p90 {f['p90_abs_forward_error_m']:.3f} m; same fall "
+            f"{100 * f['same_fall']:.0f} %; fitness rank correlation "
+            f"{f['fitness_rank_correlation']:.3f}"
+        )
+    return lines
+
+
+def _transfer_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    ref = res["config"]["reference"]
+    lines = [
+        f"transfer to MuJoCo C at timestep {ref['timestep']} s, iterations "
+        f"{ref['iterations']}/{ref['ls_iterations']}: {r['individuals']} individuals"
+    ]
+    for name in ("unperturbed", "perturbed"):
+        t = r[name]
+        worlds = f"{r['worlds']} held-out worlds" if name == "perturbed" else "1 world"
+        lines.append(
+            f"  {name:<11} ({worlds}): walk rate {100 * t['walk_rate']:.0f} %, median "
+            f"forward {t['median_forward_m']:.3f} m, |lateral| median "
+            f"{t['median_abs_lateral_m']:.3f} m, p90 {t['p90_abs_lateral_m']:.3f} m"
+        )
+    return lines
+
+
+# table()'s rows of each part before issue 16's (speedbench.tables), in the order printed:
+# (part, rows(the part's result, the whole result) -> lines)
+_PART_ROWS: tuple[tuple[str, Callable[[Any, dict[str, Any]], list[str]]], ...] = (
+    ("mjx", _mjx_rows),
+    ("c", _c_rows),
+    ("interpreter", _interpreter_rows),
+    ("variation", _variation_rows),
+    ("breakdown", _breakdown_rows),
+    ("scaling", _scaling_rows),
+    ("fidelity", _fidelity_rows),
+    ("physics", lambda r, res: physics_table(r)),
+    ("transfer", _transfer_rows),
+)
+
+
 def table(res: dict[str, Any]) -> str:
+    """A bench result (:func:`run`) as the text table the command prints: the machine and
+    settings, then the rows of each part that ran, then MJX's throughput over MuJoCo C's."""
     m = res["machine"]
     lines = [
         f"machine: {m['cpu']} ({m['cores']} cores); JAX {m['jax_backend']} "
@@ -744,76 +846,9 @@ def table(res: dict[str, Any]) -> str:
         f"scenario {res['config']['scenario']}, horizon {res['horizon_s']} s",
         f"{'part':<12} {'median s':>10} {'compile s':>10} {'throughput':>32}",
     ]
-    if "mjx" in res:
-        r = res["mjx"]
-        lines.append(
-            f"{'mjx':<12} {r['median_s']:>10.3f} {r['compile_s']:>10.1f} "
-            f"{r['physics_steps_per_s']:>14.0f} steps/s {r['sim_seconds_per_s']:>8.1f} sim-s/s"
-        )
-    if "c" in res and "median_s" in res["c"]:
-        r = res["c"]
-        lines.append(
-            f"{'c':<12} {r['median_s']:>10.3f} {'-':>10} "
-            f"{r['physics_steps_per_s']:>14.0f} steps/s {r['sim_seconds_per_s']:>8.1f} sim-s/s"
-            f"  ({r['threads']} threads)"
-        )
-    if "interpreter" in res:
-        r = res["interpreter"]
-        lines.append(
-            f"{'interpreter':<12} {r['median_s']:>10.4f} {r['compile_s']:>10.1f} "
-            f"{r['tokens_per_s']:>22.3g} tokens/s"
-        )
-    if "variation" in res:
-        r = res["variation"]
-        lines.append(
-            f"{'variation':<12} {r['median_s']:>10.4f} {r['compile_s']:>10.1f} "
-            f"{r['individuals_per_s']:>22.0f} indiv/s"
-        )
-    if "breakdown" in res:
-        r = res["breakdown"]
-        lines.append(
-            f"breakdown: full {r['full']['median_s']:.3f} s, zero-cost controller "
-            f"{r['zero_controller']['median_s']:.3f} s -> controller share "
-            f"{100 * r['controller_share']:.0f} %, interpreter share "
-            f"{100 * r['interpreter_share']:.0f} %"
-        )
-    if "scaling" in res:
-        for r in res["scaling"]["rows"]:
-            lines.append(
-                f"scaling {r['worlds']:>6} worlds: {r['step_latency_ms']:8.3f} ms/step "
-                f"{r['physics_steps_per_s']:>12.0f} steps/s"
-            )
-    if "fidelity" in res and "valid" in res["fidelity"]:
-        r, ref = res["fidelity"], res["config"]["reference"]
-        lines.append(
-            f"fidelity against MuJoCo C at timestep {ref['timestep']} s, iterations "
-            f"{ref['iterations']}/{ref['ls_iterations']}; {r['valid']} valid of "
-            f"{r['population']}, reference falls {100 * r['reference_falls']:.0f} %:"
-        )
-        for name in ("mjx", "c"):
-            f = r[name]
-            lines.append(
-                f"  {name:<4} |d forward| median {f['median_abs_forward_error_m']:.3f} m, "
-                f"p90 {f['p90_abs_forward_error_m']:.3f} m; same fall "
-                f"{100 * f['same_fall']:.0f} %; fitness rank correlation "
-                f"{f['fitness_rank_correlation']:.3f}"
-            )
-    if "physics" in res:
-        lines += physics_table(res["physics"])
-    if "transfer" in res:
-        r, ref = res["transfer"], res["config"]["reference"]
-        lines.append(
-            f"transfer to MuJoCo C at timestep {ref['timestep']} s, iterations "
-            f"{ref['iterations']}/{ref['ls_iterations']}: {r['individuals']} individuals"
-        )
-        for name in ("unperturbed", "perturbed"):
-            t = r[name]
-            worlds = f"{r['worlds']} held-out worlds" if name == "perturbed" else "1 world"
-            lines.append(
-                f"  {name:<11} ({worlds}): walk rate {100 * t['walk_rate']:.0f} %, median "
-                f"forward {t['median_forward_m']:.3f} m, |lateral| median "
-                f"{t['median_abs_lateral_m']:.3f} m, p90 {t['p90_abs_lateral_m']:.3f} m"
-            )
+    for part, rows in _PART_ROWS:
+        if part in res:
+            lines += rows(res[part], res)
     lines += speedbench.tables(res)
     if "mjx_over_c" in res:
         lines.append(f"MJX / MuJoCo C throughput: {res['mjx_over_c']:.2f}x")
