@@ -213,6 +213,146 @@ def budget_stop(budget_s: float | None, spent_s: float, recent_s: Sequence[float
     return spent_s + max(recent_s[-3:]) > budget_s
 
 
+@dataclasses.dataclass(frozen=True)
+class Begun:
+    """Where a command's evolution starts: a restored checkpoint or a fresh generation 0."""
+
+    state: Any  # EvolutionState
+    generation: int  # generations already done (0: none)
+    elapsed_s: float  # the run's evolution time before this command
+    init_stats: Any  # generation 0's InitStats (numpy); None when restored
+
+
+def open_folder(cfg: TrainConfig) -> Path:
+    """Claim ``cfg.out`` (:func:`mjxgp.runfolder.claim_folder`) and write its config.json.
+
+    A new run records the physics it evolves with; a resume keeps the record it has (the
+    resume was refused if it differs, see :func:`check_resume`), or the lack of one. On resume
+    generations / checkpoint_every may have changed: config.json is kept current."""
+    folder = Path(cfg.out)
+    runfolder.claim_folder(cfg)
+    physics = (
+        runfolder.physics_record(cfg.sim)
+        if cfg.resume is None
+        else runfolder.recorded_physics(folder)
+    )
+    runfolder.write_config(folder, cfg, physics)
+    return folder
+
+
+def restored(cfg: TrainConfig, folder: Path) -> Begun | None:
+    """The newest usable checkpoint of a resumed ``folder`` (bad ones set aside), or None."""
+    from mjxgp import evolve
+
+    got = runfolder.restore(folder, cfg, quarantine=True)
+    if got is None:
+        print(f"{folder}: no usable checkpoint; starting from generation 0")
+        return None
+    tree, meta = got
+    # via numpy: uncommitted arrays like a fresh state's, so the compiled step is reused
+    tree = jax.tree.map(lambda x: jax.numpy.asarray(np.asarray(x)), tree)
+    state = evolve.from_tree(tree, runfolder.state_like(cfg))
+    start, elapsed0 = int(meta["generation"]), float(meta.get("elapsed_s", 0.0))
+    print(f"{folder}: resuming at generation {start}")
+    return Begun(state, start, elapsed0, None)
+
+
+def generation_zero(cfg: TrainConfig, ec: Any) -> Begun:
+    """Generation 0, made feasible (the redraws run the physics)."""
+    from mjxgp import evolve
+
+    t0 = time.perf_counter()
+    seeds = evolve.seed_programs(cfg.n_seeds, cfg.gp)
+    key = evolve.initial_key(cfg.seed)
+    state, init_stats = evolve.jit_init(ec, key, seeds, default_feasibility(cfg))
+    init_stats = jax.tree.map(np.asarray, init_stats)
+    print(init_line(cfg, init_stats, time.perf_counter() - t0), flush=True)
+    return Begun(state, 0, 0.0, init_stats)
+
+
+class Checkpoints:
+    """The command's checkpoints: every ``checkpoint_every`` generations and the last one
+    (:meth:`after`), and where the command stops early between them (:meth:`finish`)."""
+
+    def __init__(self, cfg: TrainConfig, folder: Path, saved: int) -> None:
+        self.cfg = cfg
+        # the newest generation with a checkpoint (at start: restored, or nothing to lose)
+        self.saved = saved
+        self.writer = runfolder.CheckpointWriter(folder)
+
+    def save(self, done: int, state: Any, elapsed_s: float) -> None:
+        self.writer.save(done, state, elapsed_s)
+        self.saved = done
+
+    def after(self, done: int, state: Any, elapsed_s: float) -> None:
+        """Checkpoint generation ``done`` if it is due."""
+        if done % self.cfg.checkpoint_every == 0 or done == self.cfg.generations:
+            self.save(done, state, elapsed_s)
+
+    def finish(self, state: Any, elapsed_s: float) -> None:
+        """Checkpoint the last generation if not yet done (stopped at the budget between
+        ``checkpoint_every`` generations), and wait until it is committed."""
+        done = int(state.generation)
+        if done > self.saved:
+            self.save(done, state, elapsed_s)
+        self.writer.wait()
+
+    def close(self) -> None:
+        self.writer.close()  # never leave a half-written checkpoint behind
+
+
+def generations(
+    cfg: TrainConfig,
+    ec: Any,
+    evaluate_fn: Any,
+    begun: Begun,
+    logs: runfolder.Logs,
+    checkpoints: Checkpoints,
+    clock: tuple[float, float],
+) -> tuple[Any, str]:
+    """The generation loop from ``begun``: step, log, print progress, checkpoint; stops
+    early at ``cfg.budget_s`` (:func:`budget_stop`). ``clock``: the ``time.perf_counter()``
+    the budget counts from and the one this command's evolution time counts from.
+
+    Returns the last state and the compile note ("compile 12.3 s", or "" if nothing ran)."""
+    from mjxgp import evolve
+
+    started, t_begin = clock
+    state, n_eval = begun.state, cfg.runs * len(cfg.controllers) * cfg.population
+    times: list[float] = []
+    laps: list[float] = []  # whole generations (step, logs, checkpoint): what budget_s meters
+    compile_note = ""
+    if begun.generation < cfg.generations:
+        t0 = time.perf_counter()
+        evolve.compile_step(state, evaluate_fn, ec)
+        compile_note = f"compile {time.perf_counter() - t0:.1f} s"
+    for g in range(begun.generation, cfg.generations):
+        spent = time.perf_counter() - started
+        if budget_stop(cfg.budget_s, spent, laps):
+            print(
+                f"budget_s={cfg.budget_s:g}: {spent:.1f} s spent, generation {g} would take "
+                f"~{max(laps[-3:]):.1f} s more; stopping after {g} of {cfg.generations}",
+                flush=True,
+            )
+            break
+        t0 = time.perf_counter()
+        state, metrics = evolve.jit_step(state, evaluate_fn, ec)
+        jax.block_until_ready(state)
+        dt_s = time.perf_counter() - t0
+        times.append(dt_s)
+        eps = n_eval / dt_s
+        logs.generation(metrics, dt_s, eps)
+        elapsed = begun.elapsed_s + time.perf_counter() - t_begin
+        eta = float(np.mean(times[-5:])) * (cfg.generations - g - 1)
+        line = progress_line(cfg, metrics, g, elapsed, eta, eps)
+        if len(times) == 1:
+            line += f" ({compile_note} before this generation)"
+        print(line, flush=True)
+        checkpoints.after(g + 1, state, elapsed)
+        laps.append(time.perf_counter() - t0)
+    return state, compile_note
+
+
 def run(
     cfg: TrainConfig,
     *,
@@ -227,104 +367,27 @@ def run(
     A KeyboardInterrupt (Ctrl-C, SIGTERM) lets a pending checkpoint finish, then re-raises.
     """
     started = time.perf_counter() if started is None else started
-    from mjxgp import evolve
-
-    folder = Path(cfg.out)
-    runfolder.claim_folder(cfg)
-    # a new run records the physics it evolves with; a resume keeps the record it has (the
-    # resume was refused if it differs, see check_resume), or the lack of one. On resume
-    # generations / checkpoint_every may have changed: config.json is kept current
-    physics = (
-        runfolder.physics_record(cfg.sim)
-        if cfg.resume is None
-        else runfolder.recorded_physics(folder)
-    )
-    runfolder.write_config(folder, cfg, physics)
-
+    folder = open_folder(cfg)
     ec = C.evolve_config(cfg)
     evaluate_fn = make_evaluate(cfg)
-    state, start, elapsed0, init_stats = None, 0, 0.0, None
-    if cfg.resume is not None:
-        got = runfolder.restore(folder, cfg, quarantine=True)
-        if got is None:
-            print(f"{folder}: no usable checkpoint; starting from generation 0")
-        else:
-            tree, meta = got
-            # via numpy: uncommitted arrays like a fresh state's, so the compiled step is reused
-            tree = jax.tree.map(lambda x: jax.numpy.asarray(np.asarray(x)), tree)
-            state = evolve.from_tree(tree, runfolder.state_like(cfg))
-            start, elapsed0 = int(meta["generation"]), float(meta.get("elapsed_s", 0.0))
-            print(f"{folder}: resuming at generation {start}")
-    if state is None:  # generation 0, made feasible (the redraws run the physics)
-        t0 = time.perf_counter()
-        seeds = evolve.seed_programs(cfg.n_seeds, cfg.gp)
-        key = evolve.initial_key(cfg.seed)
-        state, init_stats = evolve.jit_init(ec, key, seeds, default_feasibility(cfg))
-        init_stats = jax.tree.map(np.asarray, init_stats)
-        print(init_line(cfg, init_stats, time.perf_counter() - t0), flush=True)
-
-    n_eval = cfg.runs * len(cfg.controllers) * cfg.population
-    logs = runfolder.Logs(cfg, folder, start, init_stats)
-    ckpt = runfolder.CheckpointWriter(folder)
+    begun = restored(cfg, folder) if cfg.resume is not None else None
+    begun = begun or generation_zero(cfg, ec)
+    logs = runfolder.Logs(cfg, folder, begun.generation, begun.init_stats)
+    checkpoints = Checkpoints(cfg, folder, begun.generation)
     t_begin = time.perf_counter()
-    times: list[float] = []
-    laps: list[float] = []  # whole generations (step, logs, checkpoint): what budget_s meters
-    compile_note = ""
-    saved = start  # the newest generation with a checkpoint (start: restored, or nothing to lose)
-
-    def save(done: int, elapsed: float) -> None:
-        nonlocal saved
-        ckpt.save(done, state, elapsed)
-        saved = done
-
     try:
-        if start < cfg.generations:
-            t0 = time.perf_counter()
-            evolve.compile_step(state, evaluate_fn, ec)
-            compile_note = f"compile {time.perf_counter() - t0:.1f} s"
-        for g in range(start, cfg.generations):
-            spent = time.perf_counter() - started
-            if budget_stop(cfg.budget_s, spent, laps):
-                print(
-                    f"budget_s={cfg.budget_s:g}: {spent:.1f} s spent, generation {g} would take "
-                    f"~{max(laps[-3:]):.1f} s more; stopping after {g} of {cfg.generations}",
-                    flush=True,
-                )
-                break
-            t0 = time.perf_counter()
-            state, metrics = evolve.jit_step(state, evaluate_fn, ec)
-            jax.block_until_ready(state)
-            dt_s = time.perf_counter() - t0
-            times.append(dt_s)
-            eps = n_eval / dt_s
-            logs.generation(metrics, dt_s, eps)
-            elapsed = elapsed0 + time.perf_counter() - t_begin
-            eta = float(np.mean(times[-5:])) * (cfg.generations - g - 1)
-            line = progress_line(cfg, metrics, g, elapsed, eta, eps)
-            if len(times) == 1:
-                line += f" ({compile_note} before this generation)"
-            print(line, flush=True)
-            done = g + 1
-            if done % cfg.checkpoint_every == 0 or done == cfg.generations:
-                save(done, elapsed)
-            laps.append(time.perf_counter() - t0)
-        done = int(state.generation)
-        elapsed = elapsed0 + time.perf_counter() - t_begin
-        if done > saved:  # stopped at the budget between checkpoint_every generations
-            save(done, elapsed)
-        ckpt.wait()
-        runfolder.write_summary(
-            cfg,
-            folder,
-            state,
-            {
-                "finished": done >= cfg.generations,
-                "elapsed_s": elapsed,
-                "compile": compile_note,
-            },
-        )
+        clock = (started, t_begin)
+        state, compile_note = generations(cfg, ec, evaluate_fn, begun, logs, checkpoints, clock)
+        elapsed = begun.elapsed_s + time.perf_counter() - t_begin
+        checkpoints.finish(state, elapsed)
+        summary = {
+            "finished": int(state.generation) >= cfg.generations,
+            "elapsed_s": elapsed,
+            "compile": compile_note,
+        }
+        runfolder.write_summary(cfg, folder, state, summary)
     finally:
-        ckpt.close()  # never leave a half-written checkpoint behind
+        checkpoints.close()
         logs.close()
     return state
 
