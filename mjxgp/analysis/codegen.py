@@ -215,6 +215,11 @@ def header_text(ch: Any, lang: str) -> list[str]:
 
 
 def _py_source(ch: Any) -> str:
+    """The Python controller file of champion ``ch`` (export_source's ``python``).
+
+    Long: one template of the whole generated file, which reads best whole, in the order the
+    file reads; cut into emitters, the generated program would be scattered over functions.
+    Only the header, the constants and the four programs are filled in."""
     k = _constants(ch)
     head = "\n".join(header_text(ch, "python"))
     phase = ",\n    ".join(f"({_py_lit(a)}, {_py_lit(b)})" for a, b in k["phase"])
@@ -438,6 +443,9 @@ def step(k, sensors=None):
 
 
 def _c_source(ch: Any) -> str:
+    """The C99 controller file of champion ``ch`` (export_source's ``c``).
+
+    Long: one template of the whole generated file, as :func:`_py_source` (same reason)."""
     k = _constants(ch)
     head = "\n".join((" * " + ln).rstrip() for ln in header_text(ch, "c"))
     arr = lambda vals: "{" + ", ".join(_c_lit(v) for v in vals) + "}"  # noqa: E731
