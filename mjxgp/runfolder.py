@@ -232,17 +232,25 @@ def recorded_physics(source: str | Path) -> dict[str, Any] | None:
 def physics_note(source: str | Path, cfg: TrainConfig) -> tuple[str | None, bool]:
     """(what to tell about ``source``'s physics versus today's, whether it differs): (None,
     False) when the record matches; a warning and False when the run recorded none."""
-    rec = recorded_physics(source)
-    if rec is None:
+    made_before = "a run made before config.json recorded it"
+    return physics_verdict(str(source), recorded_physics(source), cfg.sim, made_before)
+
+
+def physics_verdict(
+    where: str, recorded: dict[str, Any] | None, sim: SimConfig, made_before: str
+) -> tuple[str | None, bool]:
+    """(note, differs) of a physics record ``recorded`` (None: none) against what ``sim``
+    resolves to today, the note naming ``where``; ``made_before`` says why none was recorded."""
+    if recorded is None:
         return (
-            f"{source}: the physics was not recorded (a run made before config.json recorded "
-            "it); assuming today's model file and solver options",
+            f"{where}: the physics was not recorded ({made_before}); assuming today's model "
+            "file and solver options",
             False,
         )
-    diff = physics_mismatch(rec, physics_record(cfg.sim))
+    diff = physics_mismatch(recorded, physics_record(sim))
     if not diff:
         return None, False
-    return f"{source}: the physics differs from the run's ({'; '.join(diff)})", True
+    return f"{where}: the physics differs from the run's ({'; '.join(diff)})", True
 
 
 def warn(msg: str) -> None:

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxgp import export, gp
+from mjxgp import export, gp, runfolder
 from mjxgp.analysis import champion, codegen, live
 from mjxgp.analysis.replay import _rhs
 from mjxgp.sim.cpg import normalise_sensors
@@ -71,6 +71,50 @@ def test_champion_file_round_trip_and_cli(champ, smoke_run, tmp_path) -> None:
     assert export.main([str(tmp_path / "missing"), "--lang", "python"]) == 2
     assert export.main([str(smoke_run), "--lang", "fortran"]) == 2
     assert export.main([str(path), "--lang", "c", "controller=1"]) == 2  # file holds c2
+
+
+def test_champion_file_carries_the_run_physics(champ, smoke_run, tmp_path, capsys) -> None:
+    """A champion says which robot it evolved on: its run's physics record, kept by the file
+    and stated in the exported header; a replay warns where today's physics differs."""
+    rec = runfolder.recorded_physics(smoke_run)
+    assert rec is not None and champ.physics == rec
+    assert champion.physics_note(champ, "c.json") == (None, False)
+    path = champion.save(champ, tmp_path / "c.json")
+    assert json.loads(path.read_text())["physics"] == rec
+    assert champion.load_any(path).physics == rec and not capsys.readouterr().err
+    header = "\n".join(codegen.header_text(champ, "python"))
+    assert rec["model_sha256"] in header and f"timestep {rec['timestep']} s" in header
+    tree = json.loads(path.read_text())
+    tree["physics"] = {**rec, "timestep": 0.005, "model_sha256": "0" * 64}
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(tree))
+    note, differs = champion.physics_note(champion.load(other), str(other))
+    assert differs and f"timestep: 0.005 -> {rec['timestep']}" in note
+    champion.load_any(other)  # what view and export read
+    err = capsys.readouterr().err
+    assert err.startswith("warning: ") and "physics differs" in err and "model_sha256: 000" in err
+    tree["physics"] = "fast"
+    other.write_text(json.dumps(tree))
+    with pytest.raises(ValueError, match="physics must be a table or null"):
+        champion.load(other)
+
+
+def test_old_champion_file_loads_with_a_note(tmp_path, capsys) -> None:
+    """A champion file from before the physics record (and before issue 16) still loads, as
+    the servo-held robot it evolved on, with a note that says the physics was not recorded."""
+    path = Path(__file__).resolve().parent.parent / "experiments/results/flat_cpu64/champion.json"
+    assert "physics" not in json.loads(path.read_text())
+    ch = champion.load_any(path)
+    assert ch.physics is None and not ch.sim.fixed_arms and ch.sim.sensors_each_substep
+    err = capsys.readouterr().err
+    assert "physics was not recorded" in err and "champion file, or its run" in err
+    assert "not recorded" in "\n".join(codegen.header_text(ch, "c"))
+    # the model file is not the one it was written with (the file's own sha256 says so)
+    tree = json.loads(path.read_text())
+    tree["provenance"]["model_sha256"] = "0" * 64
+    (tmp_path / "old.json").write_text(json.dumps(tree))
+    note, differs = champion.physics_note(champion.load(tmp_path / "old.json"), "old.json")
+    assert "model file is not the one it was written with" in note and not differs
 
 
 def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -4,17 +4,27 @@
 A champion file holds what is needed to run the individual without its run folder: the four
 motor programs (infix text and postfix tokens, PROGRAM_NAMES order), the controller number, the
 settings the controller and the simulation depend on (``sim`` with its ``cpg``, ``gp``, the
-run's ``scenario``) and where it came from (``provenance``). Layout (``version`` 1)::
+run's ``scenario``), the physics its run evolved on (``physics``) and where it came from
+(``provenance``). Layout (``version`` 1)::
 
     {"format": "mjxgp-champion", "version": 1, "controller": 2,
      "programs": {"names": [...4], "infix": [...4], "ops": [[int, ...] x4], "consts": [[...] x4]},
      "settings": {"sim": {...}, "gp": {...}, "scenario": {...}},
+     "physics": {"timestep": ..., "solver": ..., "model_sha256": ..., ...} or null,
      "provenance": {"run_folder": ..., "exp": ..., "run": 0, "generation": 3, "fitness": ...,
                     "forward_m": [...], "lateral_m": [...], "fell": [...], "created": ...,
                     "model_sha256": ...}}
 
 ``ops``/``consts`` hold the program's tokens without the PAD tail; the infix text is checked
 against them on load, so a hand-edited file cannot say one thing and run another.
+
+``physics`` is the run folder's physics record (:func:`mjxgp.runfolder.physics_record`): the
+resolved solver options, the robot's DoF count and the model file's sha256, so a replay can
+tell whether it runs the robot the champion evolved on (:func:`physics_note`; loading a file
+warns where it does not). It is null, or absent in files written before it existed, when the
+run recorded none; such a file still loads, with a note. ``provenance.model_sha256`` is the
+model file's when the champion file was written. A file from before issue 16 (no
+``sim.fixed_arms``) is read as the robot it evolved on (:func:`mjxgp.config.before_issue16`).
 """
 
 from __future__ import annotations
@@ -30,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from mjxgp import config as C
-from mjxgp import gp
+from mjxgp import gp, runfolder
 from mjxgp.gp import GPConfig
 from mjxgp.gp.tokens import N_PROGRAMS
 from mjxgp.sim import Scenario, SimConfig
@@ -51,6 +61,8 @@ class Champion:
     gp: GPConfig
     scenario: Scenario
     provenance: dict[str, Any]
+    # the run's physics record (mjxgp.runfolder.physics_record); None: not recorded
+    physics: dict[str, Any] | None = None
 
     @property
     def label(self) -> str:
@@ -63,8 +75,11 @@ def model_digest(path: Path = MODEL_PATH) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def from_solution(sol: Any, cfg: C.TrainConfig, folder: str | Path) -> Champion:
-    """A champion from an :class:`mjxgp.analysis.runs.Solution` of a run with config ``cfg``."""
+def from_solution(
+    sol: Any, cfg: C.TrainConfig, folder: str | Path, physics: dict[str, Any] | None = None
+) -> Champion:
+    """A champion from an :class:`mjxgp.analysis.runs.Solution` of a run with config ``cfg``
+    and physics record ``physics`` (None: the run recorded none)."""
     if sol.controller not in (1, 2):
         raise ValueError(f"{sol.label}: only evolved individuals (controller 1 or 2) are champions")
     nums = lambda a: [None if not math.isfinite(v) else float(v) for v in np.asarray(a).tolist()]  # noqa: E731
@@ -82,7 +97,9 @@ def from_solution(sol: Any, cfg: C.TrainConfig, folder: str | Path) -> Champion:
         "model_sha256": model_digest(),
     }
     programs = gp.Programs(np.asarray(sol.programs.ops), np.asarray(sol.programs.consts))
-    return Champion(sol.controller, programs, tuple(sol.infix), cfg.sim, cfg.gp, cfg.scenario, prov)
+    return Champion(
+        sol.controller, programs, tuple(sol.infix), cfg.sim, cfg.gp, cfg.scenario, prov, physics
+    )
 
 
 def pick(solutions: Any, run: int | None, controller: int | None) -> Any:
@@ -116,8 +133,9 @@ def from_run(
     folder = Path(folder)
     if not (folder / "config.json").is_file():
         raise FileNotFoundError(f"{folder}: not a run folder (no config.json)")
-    r = load_run(folder, checkpoint)
-    return from_solution(pick(r.solutions, run, controller), r.cfg, folder)
+    r = load_run(folder, checkpoint)  # warns if the run's physics is not today's
+    physics = runfolder.recorded_physics(folder)
+    return from_solution(pick(r.solutions, run, controller), r.cfg, folder, physics)
 
 
 def _trimmed(p: gp.Programs) -> tuple[list[list[int]], list[list[float]]]:
@@ -147,6 +165,7 @@ def to_json(ch: Champion) -> dict[str, Any]:
             "gp": C.to_dict(ch.gp),
             "scenario": C.to_dict(ch.scenario),
         },
+        "physics": ch.physics,
         "provenance": ch.provenance,
     }
 
@@ -160,7 +179,8 @@ def from_json(tree: dict[str, Any], where: str = "champion") -> Champion:
         )
     try:
         s = tree["settings"]
-        cfg = C.from_dict({"sim": s["sim"], "gp": s["gp"], "scenario": s["scenario"]})
+        settings = {"sim": s["sim"], "gp": s["gp"], "scenario": s["scenario"]}
+        cfg = C.from_dict(C.before_issue16(settings))
         controller = int(tree["controller"])
         progs = tree["programs"]
         infix = tuple(progs["infix"])
@@ -169,6 +189,9 @@ def from_json(tree: dict[str, Any], where: str = "champion") -> Champion:
         raise ValueError(f"{where}: bad champion file ({type(e).__name__}: {e})") from None
     if controller not in (1, 2):
         raise ValueError(f"{where}: controller must be 1 or 2, got {controller}")
+    physics = tree.get("physics")
+    if physics is not None and not isinstance(physics, dict):
+        raise ValueError(f"{where}: physics must be a table or null, got {physics!r}")
     if len(ops) != N_PROGRAMS or len(consts) != N_PROGRAMS:
         raise ValueError(f"{where}: needs {N_PROGRAMS} programs, got {len(ops)}")
     L = cfg.gp.length
@@ -186,7 +209,21 @@ def from_json(tree: dict[str, Any], where: str = "champion") -> Champion:
         if not (np.array_equal(parsed.ops[j], o[j]) and np.array_equal(parsed.consts[j], c[j])):
             raise ValueError(f"{where}: program {j} ({name}): the infix text and tokens differ")
     prov = dict(tree.get("provenance") or {})
-    return Champion(controller, programs, infix, cfg.sim, cfg.gp, cfg.scenario, prov)
+    return Champion(controller, programs, infix, cfg.sim, cfg.gp, cfg.scenario, prov, physics)
+
+
+def physics_note(ch: Champion, where: str) -> tuple[str | None, bool]:
+    """(what to tell about the physics ``ch`` evolved on versus what its ``sim`` gives today,
+    whether it differs), as :func:`mjxgp.runfolder.physics_note` for a run folder: (None,
+    False) when the record matches; a note and False when none was recorded, saying also
+    whether the model file differs from the one the file was written with."""
+    note, differs = runfolder.physics_verdict(
+        where, ch.physics, ch.sim, "a champion file, or its run, made before they recorded it"
+    )
+    then = ch.provenance.get("model_sha256")
+    if ch.physics is None and then and then != model_digest():
+        note = f"{note}; and the model file is not the one it was written with"
+    return note, differs
 
 
 def save(ch: Champion, path: str | Path) -> Path:
@@ -226,13 +263,18 @@ class Pick:
 def load_any(path: str | Path, run: int | None = None, controller: int | None = None) -> Champion:
     """A champion from a champion file or a run folder (the best of ``run``/``controller``).
 
-    For a file, ``run``/``controller`` must agree with it if given."""
+    For a file, ``run``/``controller`` must agree with it if given. Like
+    :func:`mjxgp.analysis.runs.load_run` for a run folder, a warning (stderr) says when the
+    physics it evolved on differs from today's or was not recorded."""
     path = Path(path)
     if path.is_dir():
         return from_run(path, run, controller)
     if not path.exists():
         raise FileNotFoundError(f"no such run folder or champion file: {path}")
     ch = load(path)
+    note, _ = physics_note(ch, str(path))
+    if note:
+        runfolder.warn(f"{note}; replays may not repeat the stored fitness")
     if controller is not None and controller != ch.controller:
         raise ValueError(f"controller={controller}: {path} holds controller {ch.controller}")
     if run is not None and run != ch.provenance.get("run"):

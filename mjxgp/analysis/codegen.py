@@ -143,6 +143,19 @@ def _constants(ch: Any) -> dict[str, Any]:
     }
 
 
+def physics_lines(physics: dict[str, Any] | None) -> list[str]:
+    """The header's statement of the physics the champion evolved on (its run's record,
+    mjxgp.runfolder.physics_record; None: not recorded)."""
+    if physics is None:
+        return ["Evolved in simulation on physics that was not recorded (an older run)."]
+    p = physics
+    return [
+        f"Evolved in simulation on {p.get('model')} (sha256 {p.get('model_sha256')}),",
+        f"{p.get('dof')} DoF, timestep {p.get('timestep')} s, {p.get('solver')} with "
+        f"{p.get('iterations')} iterations and {p.get('ls_iterations')} line-search steps.",
+    ]
+
+
 def header_text(ch: Any, lang: str) -> list[str]:
     """The exported file's header: provenance, units, joint order, signs, servo mapping."""
     cpg, prov = ch.sim.cpg, ch.provenance
@@ -162,6 +175,7 @@ def header_text(ch: Any, lang: str) -> list[str]:
             if k in prov
         )
         + ".",
+        *physics_lines(ch.physics),
         "Motor programs z_dot = E_j(phi, phidot, z, sensors), shared by both legs:",
         *(f"  {n}: {t}" for n, t in zip(PROGRAM_NAMES, ch.infix, strict=True)),
         "",
