@@ -12,9 +12,9 @@ alone are accepted too.
 prints the settings and exits 0; a :class:`ConfigError` (a bad setting, a missing input) prints
 one line, ``error: <key>: ...``, on stderr and exits 2 (:data:`EXIT_USAGE`).
 
-Importing this module imports MuJoCo MJX with its notice about the optional Warp backend
-(``Failed to import warp: No module named 'warp'``, a ``print`` at import) filtered out: this
-project never uses Warp, so the two lines are only noise on every command's screen.
+This module and a command's settings import neither JAX nor MuJoCo, so ``--help`` answers at
+once where a command's module keeps its heavy imports inside its body (export, view, archive,
+report do).
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ import contextlib
 import dataclasses
 import difflib
 import functools
-import io
 import re
 import sys
 import textwrap
@@ -34,23 +33,6 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 EXIT_USAGE = 2  # bad settings or inputs, nothing started (argparse's status, as train's docs)
-
-_WARP_NOTICE = re.compile(r"Failed to import (warp|mujoco_warp): No module named 'warp'\n?")
-
-
-def _import_mjx_quietly() -> None:
-    """Import ``mujoco.mjx`` with its no-Warp notice dropped; any other output is kept."""
-    if "mujoco.mjx" in sys.modules:
-        return
-    buf = io.StringIO()
-    try:
-        with contextlib.redirect_stdout(buf):
-            import mujoco.mjx  # noqa: F401
-    finally:
-        sys.stdout.write(_WARP_NOTICE.sub("", buf.getvalue()))
-
-
-_import_mjx_quietly()
 
 
 class ConfigError(ValueError):

@@ -17,17 +17,32 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from mjxgp import cli
-from mjxgp.analysis import champion, codegen
 from mjxgp.cli import ConfigError
+
+# The settings import neither JAX nor MuJoCo (--help answers at once); main imports the rest.
 
 SUFFIX = {"python": ".py", "c": ".c", "champion": ".json"}
 
 
 @dataclasses.dataclass(frozen=True)
-class ExportOptions(champion.Pick):
+class Pick:
+    """Which individual of a run folder a command takes (mjxgp.analysis.champion.load_any):
+    the settings ``run=`` and ``controller=`` of mjxgp.export and mjxgp.view."""
+
+    run: int | None = dataclasses.field(
+        default=None, metadata={"help": "run of a run folder; none: the fittest of all runs"}
+    )
+    controller: int | None = dataclasses.field(
+        default=None,
+        metadata={"help": "controller of a run folder (1: open loop, 2: feedback); none: fittest"},
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportOptions(Pick):
     lang: Literal["python", "c"] | None = dataclasses.field(
         default=None, metadata={"help": "write controller source in this language"}
     )
@@ -39,7 +54,7 @@ class ExportOptions(champion.Pick):
     )
 
 
-def default_out(source: str, what: str, ch) -> Path:
+def default_out(source: str, what: str, ch: Any) -> Path:
     """Where the file goes without out=: beside the source."""
     src = Path(source)
     if src.is_dir():
@@ -60,6 +75,8 @@ COMMAND = cli.Command(
 @cli.command(COMMAND)
 def main(source: str, opts: ExportOptions) -> int:
     """Command-line entry point, ``main(argv)``; returns the exit status (2: bad arguments)."""
+    from mjxgp.analysis import champion, codegen
+
     if (opts.lang is None) == (not opts.champion):
         raise ConfigError("lang, champion: write what? --lang python, --lang c or --champion")
     what = "champion" if opts.champion else opts.lang

@@ -13,11 +13,13 @@ import dataclasses
 import math
 
 from mjxgp import cli
-from mjxgp.analysis import champion, live
+from mjxgp.export import Pick
+
+# The settings import neither JAX nor MuJoCo (--help answers at once); main imports the rest.
 
 
 @dataclasses.dataclass(frozen=True)
-class ViewOptions(champion.Pick):
+class ViewOptions(Pick):
     stage: str | None = dataclasses.field(
         default=None,
         metadata={
@@ -40,6 +42,8 @@ COMMAND = cli.Command(
 @cli.command(COMMAND)
 def main(source: str, opts: ViewOptions) -> int:
     """Command-line entry point, ``main(argv)``; returns the exit status (2: bad arguments)."""
+    from mjxgp.analysis import champion, live
+
     with cli.usage_errors(FileNotFoundError, ValueError):
         ch = champion.load_any(source, run=opts.run, controller=opts.controller)
         terrain, duration = live.stage_of(ch, opts.stage)

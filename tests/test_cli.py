@@ -5,6 +5,9 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
+import os
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -12,6 +15,7 @@ import pytest
 
 from mjxgp import archive, bench, cli, export, report, runfolder, train, view
 from mjxgp import config as C
+from mjxgp.sim.mjx_quiet import WARP_NOTICE
 
 COMMANDS = (train, bench, report, export, view, archive)
 
@@ -78,9 +82,40 @@ def test_usage_errors_name_the_file_not_an_errno(tmp_path: Path) -> None:
 def test_warp_notice_filter_keeps_other_output() -> None:
     text = "Failed to import warp: No module named 'warp'\nkeep me\n"
     text += "Failed to import mujoco_warp: No module named 'warp'\n"
-    assert cli._WARP_NOTICE.sub("", text) == "keep me\n"
+    assert WARP_NOTICE.sub("", text) == "keep me\n"
     # a broken Warp install is news, not noise
-    assert cli._WARP_NOTICE.sub("", "Failed to import warp: CUDA error\n") != ""
+    assert WARP_NOTICE.sub("", "Failed to import warp: CUDA error\n") != ""
+
+
+# Commands whose --help imports neither JAX nor MuJoCo (their settings are light; the body
+# imports the rest). train's and bench's settings are the gp and sim config dataclasses, whose
+# modules import JAX, and report's module is the report builder, so theirs take seconds.
+FAST_HELP = ("export", "view", "archive")
+
+
+@pytest.mark.parametrize("name", FAST_HELP)
+def test_help_imports_no_jax(name: str) -> None:
+    code = (
+        "import sys\n"
+        f"from mjxgp import {name}\n"
+        f"assert {name}.main(['--help']) == 0\n"
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'jax', 'mujoco', 'numpy'}))\n"
+    )
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[-1] == "[]", f"{name} --help imported {r.stdout.splitlines()[-1]}"
+
+
+def test_no_warp_notice_from_the_simulation() -> None:
+    """Importing the simulation (as every command, test and the notebook does) shows no notice
+    about MJX's optional Warp backend."""
+    code = "import mjxgp.sim"
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0 and "warp" not in r.stdout + r.stderr, r.stdout + r.stderr
 
 
 def test_resume_latest_follows_the_link(tmp_path: Path, monkeypatch) -> None:

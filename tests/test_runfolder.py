@@ -166,8 +166,7 @@ def test_a_corrupt_checkpoint_says_so_in_one_line(run2: Path, tmp_path: Path) ->
         [sys.executable, "-c", RESTORE, str(out)], env=env, capture_output=True, text=True
     )
     assert r.returncode == 0, r.stderr
-    # mujoco.mjx says on import that the optional warp backend is missing: not ours
-    lines = [line for line in r.stdout.splitlines() if "warp" not in line]
+    lines = r.stdout.splitlines()  # MJX's notice about its optional Warp backend is dropped
     assert len(lines) == 3 and lines[0].startswith("checkpoint 2: unusable"), lines
     assert lines[1] == "newest 1" and "refused" in lines[2] and "checkpoint 2 unusable" in lines[2]
     for noise in ("Traceback", "Event loop is closed", "absl"):  # orbax's and tensorstore's

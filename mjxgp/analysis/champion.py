@@ -246,24 +246,11 @@ def load(path: str | Path) -> Champion:
     return from_json(tree, str(path))
 
 
-@dataclasses.dataclass(frozen=True)
-class Pick:
-    """Which individual of a run folder a command takes (see :func:`load_any`); the settings
-    ``run=`` and ``controller=`` of mjxgp.export and mjxgp.view."""
-
-    run: int | None = dataclasses.field(
-        default=None, metadata={"help": "run of a run folder; none: the fittest of all runs"}
-    )
-    controller: int | None = dataclasses.field(
-        default=None,
-        metadata={"help": "controller of a run folder (1: open loop, 2: feedback); none: fittest"},
-    )
-
-
 def load_any(path: str | Path, run: int | None = None, controller: int | None = None) -> Champion:
     """A champion from a champion file or a run folder (the best of ``run``/``controller``).
 
-    For a file, ``run``/``controller`` must agree with it if given. Like
+    For a file, ``run``/``controller`` must agree with it if given (the settings of
+    :class:`mjxgp.export.Pick`). Like
     :func:`mjxgp.analysis.runs.load_run` for a run folder, a warning (stderr) says when the
     physics it evolved on differs from today's or was not recorded."""
     path = Path(path)

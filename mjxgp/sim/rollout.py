@@ -21,7 +21,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from mjxgp.gp import GPConfig, Lowered, Programs, evaluate_batch, evaluate_lowered, lower
 from mjxgp.sim.cpg import (
@@ -32,6 +31,7 @@ from mjxgp.sim.cpg import (
     program_inputs,
 )
 from mjxgp.sim.fitness import fitness
+from mjxgp.sim.mjx_quiet import mjx
 from mjxgp.sim.model import RobotIndex, leg_leg, robot_index
 from mjxgp.sim.physics import TORQUE_LIMIT_SHARE, SimConfig, build_model, fallen, initial_data
 from mjxgp.sim.randomise import (
