@@ -9,7 +9,9 @@ Measured in one run, on one machine, with one population:
   runs with no Python in its loop;
 - interpreter: the GP interpreter alone; variation: one generation's variation step alone;
 - transfer (issue 12): the population in MuJoCo C at the reference settings, unperturbed and
-  in `transfer.k` held-out perturbed worlds (walk rate, forward distance, lateral drift).
+  in `transfer.k` held-out perturbed worlds (walk rate, forward distance, lateral drift);
+- robust_cost (issue 12, mjxgp.speedbench): seconds per batched evaluation at each k of
+  `robust_ks` perturbed worlds per individual, against k = 1 and the paper's path.
 Prints a table with the ratios and writes everything to a JSON file.
 """
 
@@ -63,6 +65,8 @@ PARTS = (
     "lever_fidelity",
     "throughput",
     "profile",
+    # issue 12 (mjxgp.speedbench)
+    "robust_cost",
 )
 DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
 
@@ -91,7 +95,8 @@ class BenchConfig:
         metadata={"help": "scaling: world counts at which the MJX per-step latency is measured"},
     )
     c_threads: int = dataclasses.field(
-        default=0, metadata={"help": "MuJoCo C threads; 0: every CPU core"}
+        default=0,
+        metadata={"help": "MuJoCo C threads; 0: every CPU core"},
     )
     physics_worlds: tuple[int, ...] = dataclasses.field(
         default=(64,),
@@ -154,7 +159,15 @@ class BenchConfig:
         default=(500, 8000), metadata={"help": "profile: world counts of the kernel census"}
     )
     compile_threads: int = dataclasses.field(
-        default=0, metadata={"help": "levers: executables compiled at once; 0: every CPU core"}
+        default=0,
+        metadata={"help": "levers, robust_cost: executables compiled at once; 0: every CPU core"},
+    )
+    robust_ks: tuple[int, ...] = dataclasses.field(
+        default=(1, 4, 8, 16),
+        metadata={
+            "help": "robust_cost: sim.robust.k values timed (population x stages x k worlds), "
+            "with the paper's path (sim.robust off) in the same run"
+        },
     )
     prepend_seeds: int = dataclasses.field(
         default=0,
@@ -731,6 +744,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             out["throughput"] = speedbench.bench_throughput(cfg)
         elif part == "profile":
             out["profile"] = speedbench.bench_profile(cfg)
+        elif part == "robust_cost":
+            out["robust_cost"] = speedbench.bench_robust_cost(cfg, programs, horizon)
     if "mjx" in out and "median_s" in out.get("c", {}):
         out["mjx_over_c"] = out["mjx"]["sim_seconds_per_s"] / out["c"]["sim_seconds_per_s"]
     return out

@@ -10,13 +10,18 @@ physics step's time goes, and what each speed lever buys and costs.
 - profile: one vmapped step at `profile_worlds`: its kernels counted from the compiled HLO
   by stage (the MJX function each kernel's metadata points at), the longest dependent chain
   of kernels, and, where the profiler records device kernels (GPU), their measured time per
-  stage against the wall time of a step.
+  stage against the wall time of a step;
+- robust_cost (issue 12): the whole batched evaluation under sim.robust at each k of
+  `robust_ks` (population x stages x k worlds) and on the paper's path, compiled first and
+  timed in turn in each repeat, with the ratios to k = 1 and where the batch stops being
+  latency bound.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import os
 import re
 import statistics
@@ -33,6 +38,7 @@ import numpy as np
 
 from mjxgp.sim import SCENARIOS, SimConfig, make_evaluator
 from mjxgp.sim.physics import build_model, initial_data
+from mjxgp.sim.randomise import RobustConfig
 from mjxgp.timing import interleaved, timed
 
 # issue 16's starting point, spelled out so that "as_is" keeps meaning it when defaults change
@@ -681,10 +687,147 @@ def profile_step(m: mujoco.MjModel, d0: mujoco.MjData, n: int, repeats: int) -> 
     }
 
 
+# --- robust_cost: what sim.robust's k worlds per individual cost (issue 12) ----------------
+
+# The batch counts as latency bound while k times the worlds take at most this many times k =
+# 1's time: more worlds then ride along nearly free, as the issue argues for the GPU.
+LATENCY_BOUND = 1.25
+
+
+def robust_sims(cfg: Any) -> dict[str, SimConfig]:
+    """ "off" (the paper's single evaluation, sim.robust disabled) and "k=<k>" for each of
+    `cfg.robust_ks` (sim.robust enabled with that k, its other settings as configured)."""
+    sims = {"off": dataclasses.replace(cfg.sim, robust=RobustConfig())}
+    for k in cfg.robust_ks:
+        robust = dataclasses.replace(cfg.sim.robust, enabled=True, k=k)
+        sims[f"k={k}"] = dataclasses.replace(cfg.sim, robust=robust)
+    return sims
+
+
+def bench_robust_cost(
+    cfg: Any, programs: Any, horizon: float, make: Callable[..., Any] = make_evaluator
+) -> dict[str, Any]:
+    """Seconds per batched evaluation of the population (what a generation costs, less the
+    variation step's milliseconds) on `cfg.scenario` for `horizon` s: the paper's path and
+    sim.robust at each of `cfg.robust_ks`, every individual in the same worlds, drawn from
+    PRNGKey(cfg.seed) (the draw is in the timed call, as in training). Every evaluation is
+    compiled first (on `cfg.compile_threads` threads), called once, then timed in turn in
+    each of `cfg.repeats` rounds; medians. The worlds are counted from what each evaluation
+    returned. `make` builds the evaluator (make_evaluator's signature; a seam for tests)."""
+    sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
+    key = jax.random.PRNGKey(cfg.seed)
+    lowered, args = {}, {}
+    for name, sim in robust_sims(cfg).items():
+        print(f"[bench] robust_cost: lowering {name}", flush=True)
+        ev = make(sc, sim, gp=cfg.gp)
+        args[name] = (programs, key) if sim.robust.enabled else (programs,)
+        lowered[name] = jax.jit(ev).lower(*args[name])
+    t0 = time.perf_counter()
+    print(f"[bench] robust_cost: compiling {len(lowered)} evaluations", flush=True)
+    compiled = compile_all(lowered, cfg.compile_threads or os.cpu_count() or 1)
+    compile_s = time.perf_counter() - t0
+    rows: dict[str, dict[str, Any]] = {}
+    calls = {}
+    for name, exe in compiled.items():
+        t1 = time.perf_counter()
+        r = jax.block_until_ready(exe(*args[name]))
+        # [N, S] on the paper's path, [N, S, k] per world under sim.robust
+        shape = (r.forward if r.worlds is None else r.worlds.forward).shape
+        mem = exe.memory_analysis()
+        rows[name] = {
+            "setting": name,
+            "k": robust_k(name),
+            "worlds": math.prod(shape),
+            "world_shape": list(shape),
+            "first_call_s": time.perf_counter() - t1,
+            "buffer_bytes": None
+            if mem is None
+            else mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes,
+        }
+        calls[name] = lambda e=exe, a=args[name]: e(*a).fitness
+        print(f"[bench] robust_cost: {name}, {rows[name]['worlds']} worlds", flush=True)
+    times = interleaved(calls, cfg.repeats)  # in turn: a load change falls on every k alike
+    steps = round(horizon / build_model(cfg.sim).opt.timestep)
+    for name, ts in times.items():
+        med = statistics.median(ts)
+        rows[name].update(
+            median_s=med,
+            min_s=min(ts),
+            times_s=ts,
+            physics_steps_per_s=rows[name]["worlds"] * steps / med,
+            over_off=med / statistics.median(times["off"]),
+        )
+    base = "k=1" if "k=1" in rows else "off"
+    for row in rows.values():
+        row["over_k1"] = row["median_s"] / rows[base]["median_s"]
+    up_to, end = latency_bound({r["k"]: r["over_k1"] for r in rows.values() if r["k"] is not None})
+    return {
+        "population": int(programs.ops.shape[0]),
+        "stages": sc.n_stages,
+        "horizon_s": horizon,
+        "physics_steps": steps,
+        "baseline": base,
+        "compile_s": compile_s,
+        "latency_bound": LATENCY_BOUND,
+        "latency_bound_up_to_k": up_to,
+        "latency_bound_ends_at_k": end,
+        "rows": list(rows.values()),
+    }
+
+
+def latency_bound(over: Mapping[int, float]) -> tuple[int | None, int | None]:
+    """(the largest k still latency bound, the first k that is not) from each k's time over
+    the baseline's: walking up k, the first ratio past LATENCY_BOUND ends the range (None:
+    none of the k, or none past it)."""
+    ks = sorted(over)
+    end = next((k for k in ks if over[k] > LATENCY_BOUND), None)
+    bound = [k for k in ks if end is None or k < end]
+    return (bound[-1] if bound else None), end
+
+
+def robust_k(name: str) -> int | None:
+    """k of a robust_sims name ("k=8" -> 8), None for the paper's path ("off")."""
+    return int(name.removeprefix("k=")) if name.startswith("k=") else None
+
+
+def robust_cost_table(res: dict[str, Any]) -> list[str]:
+    """bench_robust_cost as table lines: seconds per evaluation, worlds and ratios per k."""
+    lines = [
+        f"robust_cost: population {res['population']}, {res['stages']} stage(s) of "
+        f"{res['horizon_s']} s ({res['physics_steps']} physics steps); seconds per batched "
+        f"evaluation (= a generation less its variation step), medians; compile "
+        f"{res['compile_s']:.1f} s for all",
+        f"{'setting':<8} {'worlds':>7} {'median s':>9} {'min s':>8} {'first s':>8} "
+        f"{'x ' + res['baseline']:>7} {'x off':>6} "
+        f"{'steps/s':>11} {'MiB':>7}",
+    ]
+    for r in res["rows"]:
+        mib = "-" if r["buffer_bytes"] is None else f"{r['buffer_bytes'] / 2**20:.0f}"
+        lines.append(
+            f"{r['setting']:<8} {r['worlds']:>7} {r['median_s']:>9.3f} {r['min_s']:>8.3f} "
+            f"{r['first_call_s']:>8.3f} {r['over_k1']:>7.2f} {r['over_off']:>6.2f} "
+            f"{r['physics_steps_per_s']:>11.3g} {mib:>7}"
+        )
+    up, end = res["latency_bound_up_to_k"], res["latency_bound_ends_at_k"]
+    per = res["population"] * res["stages"]
+    lines.append(
+        f"latency bound (within {res['latency_bound']}x of {res['baseline']}): "
+        + ("no k" if up is None else f"up to k = {up} ({per * up} worlds)")
+        + ("" if end is None else f"; past it from k = {end} ({per * end} worlds)")
+    )
+    return lines
+
+
 def check_settings(cfg: Any) -> None:
-    """BenchConfig's issue-16 settings, checked when the config is made."""
+    """BenchConfig's issue-16 and robust_cost settings, checked when the config is made."""
     check_levers(cfg.levers, cfg.sim)
-    for key in ("lever_worlds", "lever_c_worlds", "throughput_worlds", "profile_worlds"):
+    for key in (
+        "lever_worlds",
+        "lever_c_worlds",
+        "throughput_worlds",
+        "profile_worlds",
+        "robust_ks",
+    ):
         if any(n < 1 for n in getattr(cfg, key)):
             raise ValueError(f"{key} must be >= 1 each, got {getattr(cfg, key)}")
     for key in ("compile_threads", "prepend_seeds"):
@@ -749,4 +892,6 @@ def tables(res: dict[str, Any]) -> list[str]:
         lines += throughput_table(res["throughput"])
     if "profile" in res:
         lines += profile_table(res["profile"])
+    if "robust_cost" in res:
+        lines += robust_cost_table(res["robust_cost"])
     return lines

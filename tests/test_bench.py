@@ -1,6 +1,7 @@
 """The benchmark command's own logic: settings, the run-population loader and the fidelity
 check's MuJoCo C path (timings themselves are never asserted)."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -94,3 +95,72 @@ def test_transfer_on_a_run_population(smoke_run, tmp_path) -> None:
     assert "transfer to MuJoCo C" in bench.table(res)
     other = bench.transfer_worlds(bench.BenchConfig(transfer_seed=2, sim=sim, reference=sim), 0.5)
     assert not np.array_equal(bench.transfer_worlds(cfg, 0.5).friction, other.friction)
+
+
+def test_robust_cost_times_k_worlds_per_individual() -> None:
+    """robust_cost builds one evaluation per setting (the paper's path, then each k), counts
+    the worlds each returned and tabulates them (a fake evaluator: the part's logic, not MJX,
+    which the device script times)."""
+    import jax.numpy as jnp
+
+    from mjxgp import speedbench
+    from mjxgp.gp import Programs
+    from mjxgp.sim.rollout import EvalResult, Worlds
+
+    made = []
+
+    def make(sc, sim, gp):
+        made.append(sim.robust)
+        k = sim.robust.k
+
+        @jax.jit
+        def evaluate(programs, key=None):
+            n, s = programs.ops.shape[0], sc.n_stages
+            x = jnp.sum(programs.consts, axis=(1, 2))
+            per_world = jnp.broadcast_to(x[:, None, None], (n, s, k))
+            if key is not None:  # each world its own outcome, as drawn worlds give
+                per_world = per_world + jax.random.uniform(key, (n, s, k))
+            worlds = Worlds(
+                per_world.mean(1),
+                per_world,
+                per_world,
+                per_world > 0,
+                jnp.zeros((n, k), bool),
+                jnp.zeros(n, jnp.int32),
+            )
+            fell = per_world[..., 0] > 0
+            return EvalResult(
+                x,
+                per_world[..., 0],
+                per_world[..., 0],
+                fell,
+                jnp.zeros(n, bool),
+                None,
+                worlds if sim.robust.enabled else None,
+            )
+
+        return evaluate
+
+    cfg = bench.BenchConfig(population=3, horizon_s=0.1, robust_ks=(1, 2, 4), repeats=2)
+    programs = Programs(jnp.zeros((3, 4, 8), jnp.int32), jnp.ones((3, 4, 8)))
+    res = speedbench.bench_robust_cost(cfg, programs, 0.1, make=make)
+    assert [(r.enabled, r.k) for r in made] == [(False, 1), (True, 1), (True, 2), (True, 4)]
+    rows = {r["setting"]: r for r in res["rows"]}
+    assert list(rows) == ["off", "k=1", "k=2", "k=4"]
+    assert [r["worlds"] for r in rows.values()] == [3, 3, 6, 12]  # population x stages x k
+    assert rows["k=4"]["world_shape"] == [3, 1, 4]
+    assert rows["k=1"]["over_k1"] == 1.0 and rows["off"]["over_off"] == 1.0
+    assert all(len(r["times_s"]) == 2 and r["median_s"] > 0 for r in rows.values())
+    lines = speedbench.tables({"robust_cost": res})
+    assert [ln.split()[:2] for ln in lines[2:6]] == [
+        ["off", "3"],
+        ["k=1", "3"],
+        ["k=2", "6"],
+        ["k=4", "12"],
+    ]
+    assert lines[-1].startswith("latency bound (within 1.25x of k=1)")
+    # the verdict: the first k past LATENCY_BOUND ends the latency-bound range
+    assert speedbench.latency_bound({1: 1.0, 4: 1.1, 8: 1.3, 16: 2.0}) == (4, 8)
+    assert speedbench.latency_bound({1: 1.0, 4: 1.5, 8: 1.1}) == (1, 4)
+    assert speedbench.latency_bound({1: 1.0, 16: 1.2}) == (16, None)
+    assert bench.main(["robust_ks=[0]"]) == 2
