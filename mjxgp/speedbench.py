@@ -745,7 +745,11 @@ def bench_robust_cost(
             else mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes,
         }
         calls[name] = lambda e=exe, a=args[name]: e(*a).fitness
-        print(f"[bench] robust_cost: {name}, {rows[name]['worlds']} worlds", flush=True)
+        print(  # a call cut off later still leaves this rough figure in the log
+            f"[bench] robust_cost: {name}, {rows[name]['worlds']} worlds, first call "
+            f"{rows[name]['first_call_s']:.3f} s",
+            flush=True,
+        )
     times = interleaved(calls, cfg.repeats)  # in turn: a load change falls on every k alike
     steps = round(horizon / build_model(cfg.sim).opt.timestep)
     for name, ts in times.items():
