@@ -96,7 +96,7 @@ class BenchConfig:
     )
     c_threads: int = dataclasses.field(
         default=0,
-        metadata={"help": "MuJoCo C threads; 0: every CPU core"},
+        metadata={"help": "MuJoCo C threads (transfer: processes); 0: every CPU core"},
     )
     physics_worlds: tuple[int, ...] = dataclasses.field(
         default=(64,),
@@ -425,6 +425,45 @@ def transfer_worlds(cfg: BenchConfig, horizon: float) -> Any:
     return jax.tree.map(lambda a: np.asarray(a[0]), worlds)
 
 
+@functools.cache
+def _reference_sim(ref: SimConfig, gp: GPConfig) -> tuple[mujoco.MjModel, Callable]:
+    """The reference model and the controller, built once per process: the jitted controller
+    step then stays compiled for every world the process runs."""
+    return build_model(ref), functools.partial(lowered_rhs, cfg=gp)
+
+
+def transfer_world(task: tuple) -> tuple[float, float, bool]:
+    """One world of bench_transfer in MuJoCo C: task (lowered params, Perturbation or None,
+    scenario, stage, reference SimConfig, GPConfig), all unbatched numpy -> (forward m,
+    lateral m, fell or v_nan). Module level, so that pool workers find it by name."""
+    params, p, sc, stage, ref, gp = task
+    m, rhs = _reference_sim(ref, gp)
+    r = simulate_stage(rhs, params, sc, stage, ref, model=m, perturbation=p)
+    return r.forward, r.lateral, r.fell or r.invalid
+
+
+def _cpu_only() -> None:
+    """A transfer worker's JAX runs on its CPU: the accelerator is the parent's (a worker that
+    opened it would also take most of its memory)."""
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    jax.config.update("jax_platforms", "cpu")
+
+
+def map_worlds(tasks: list[tuple], processes: int) -> list[tuple[float, float, bool]]:
+    """transfer_world of every task, on `processes` worker processes (0: every core) or in
+    this one for 1. Each world is simulated alone, so the result is the same either way.
+    MuJoCo C runs one world at a time with Python in the loop, so processes, not threads."""
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    workers = min(processes or os.cpu_count() or 1, len(tasks))
+    if workers <= 1:
+        return [transfer_world(t) for t in tasks]
+    ctx = get_context("spawn")  # a fork would copy this process's JAX runtime and threads
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_cpu_only) as pool:
+        return list(pool.map(transfer_world, tasks))
+
+
 def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
     """Do the individuals walk in MuJoCo C at `cfg.reference` (a fine timestep, converged
     solver), unperturbed and in M = `cfg.transfer.k` held-out perturbed worlds?
@@ -432,23 +471,39 @@ def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
     A world walks when no stage fell and nothing was v_nan. Per world the forward and lateral
     displacements are means over the stages (m). Reported: the walk rate over individuals x
     worlds, the median forward distance, the spread of the lateral drift (median and p90 of
-    |lateral|, and p10..p90), the same for the unperturbed worlds, and per individual."""
+    |lateral|, and p10..p90), the same for the unperturbed worlds, and per individual.
+    Individuals that are the same program (a run's generation bests repeat while the elite
+    stays best) are simulated once; the worlds run on `cfg.c_threads` processes."""
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
-    ref = cfg.reference
-    m = build_model(ref)
     worlds = transfer_worlds(cfg, horizon)
     n, mm = programs.ops.shape[0], cfg.transfer.k
-    rhs = functools.partial(lowered_rhs, cfg=cfg.gp)
-    low = lower(programs)
+    ops, consts = np.asarray(programs.ops), np.asarray(programs.consts)
+    first: dict[bytes, int] = {}
+    same = np.array([first.setdefault(ops[i].tobytes() + consts[i].tobytes(), i) for i in range(n)])
+    low = jax.tree.map(np.asarray, lower(programs))
     shape = (n, mm + 1, sc.n_stages)  # world 0: unperturbed
+    todo = [(i, j, s) for i, j, s in np.ndindex(shape) if same[i] == i]
+    tasks = [
+        (
+            jax.tree.map(operator.itemgetter(i), low),
+            None if j == 0 else jax.tree.map(operator.itemgetter((s, j - 1)), worlds),
+            sc,
+            s,
+            cfg.reference,
+            cfg.gp,
+        )
+        for i, j, s in todo
+    ]
+    print(
+        f"[bench] transfer: MuJoCo C, {len(first)} distinct of {n} individuals x {mm + 1} "
+        f"worlds x {sc.n_stages} stage(s)",
+        flush=True,
+    )
     fwd, lat = np.zeros(shape), np.zeros(shape)
     bad = np.zeros(shape, bool)
-    print(f"[bench] transfer: MuJoCo C, {n} individuals x {mm + 1} worlds", flush=True)
-    for i, j, s in np.ndindex(shape):  # MuJoCo C: one world at a time
-        params = jax.tree.map(operator.itemgetter(i), low)
-        p = None if j == 0 else jax.tree.map(operator.itemgetter((s, j - 1)), worlds)
-        r = simulate_stage(rhs, params, sc, s, ref, model=m, perturbation=p)
-        fwd[i, j, s], lat[i, j, s], bad[i, j, s] = r.forward, r.lateral, r.fell or r.invalid
+    for at, got in zip(todo, map_worlds(tasks, cfg.c_threads), strict=True):
+        fwd[at], lat[at], bad[at] = got
+    fwd, lat, bad = fwd[same], lat[same], bad[same]  # a repeated program: its first's worlds
     walked = ~bad.any(-1)  # [n, M + 1]
     forward, lateral = fwd.mean(-1), lat.mean(-1)
 
@@ -464,6 +519,7 @@ def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
 
     return {
         "individuals": n,
+        "distinct": len(first),
         "worlds": mm,
         "perturbed": summary(slice(1, None)),
         "unperturbed": summary(slice(0, 1)),

@@ -1,6 +1,8 @@
 """The benchmark command's own logic: settings, the run-population loader and the fidelity
 check's MuJoCo C path (timings themselves are never asserted)."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -93,6 +95,16 @@ def test_transfer_on_a_run_population(smoke_run, tmp_path) -> None:
         assert 0.0 <= t[name]["walk_rate"] <= 1.0
         assert t[name]["p90_abs_lateral_m"] >= t[name]["median_abs_lateral_m"] >= 0.0
     assert "transfer to MuJoCo C" in bench.table(res)
+    # in this process (c_threads=1), a repeated program simulated once, with the pool's
+    # figures: the first generation best, another program of the run, the first again
+    best = bench.population(cfg)
+    run_pop = bench.population(dataclasses.replace(cfg, population_from=str(smoke_run)))
+    mixed = jax.tree.map(lambda a, b: np.stack([a[0], b[1], a[0]]), best, run_pop)
+    assert not np.array_equal(mixed.ops[0], mixed.ops[1])
+    again = bench.bench_transfer(dataclasses.replace(cfg, c_threads=1), mixed, 0.5)
+    assert again["individuals"] == 3 and again["distinct"] == 2
+    again_forward = again["per_individual"]["forward_m"]
+    assert again_forward[0] == again_forward[2] == forward[0].tolist()
     other = bench.transfer_worlds(bench.BenchConfig(transfer_seed=2, sim=sim, reference=sim), 0.5)
     assert not np.array_equal(bench.transfer_worlds(cfg, 0.5).friction, other.friction)
 
