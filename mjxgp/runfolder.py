@@ -341,7 +341,8 @@ def _log_level(name: str, level: int | None) -> Iterator[None]:
 
 
 def _quiet_closed_loop() -> None:
-    """Drop the "Event loop is closed" errors of a failed orbax restore, from now on.
+    """Drop the echoes of a failed orbax restore, from now on: "Event loop is closed" and
+    asyncio's never-retrieved read errors (:func:`_drop_lost_read`).
 
     Orbax reads the leaves concurrently on an event loop that it closes when one read fails;
     tensorstore's other reads then finish into the closed loop and report it, one traceback
@@ -360,6 +361,19 @@ def _quiet_closed_loop() -> None:
 
     hook._drops_closed_loop = True  # type: ignore[attr-defined]
     sys.unraisablehook = hook
+    logging.getLogger("asyncio").addFilter(_drop_lost_read)
+
+
+def _drop_lost_read(record: logging.LogRecord) -> bool:
+    """False for asyncio's "exception was never retrieved" record of one of tensorstore's
+    concurrent leaf reads (the same failure, echoed per leaf once the loop has gone; under
+    load some reads fail only after the restore gave up); True for anything else."""
+    exc = record.exc_info[1] if record.exc_info else None
+    return not (
+        "exception was never retrieved" in str(record.msg)
+        and exc is not None
+        and "tensorstore_spec" in str(exc)
+    )
 
 
 def _restore_step(mngr: Any, step: int, like: Tree, check: Callable[[Tree], None]) -> tuple:

@@ -173,6 +173,23 @@ def test_a_corrupt_checkpoint_says_so_in_one_line(run2: Path, tmp_path: Path) ->
         assert noise not in r.stderr, r.stderr
 
 
+def test_only_the_echoes_of_a_failed_leaf_read_are_dropped() -> None:
+    """Under load some of tensorstore's concurrent reads fail after the restore gave up, and
+    asyncio logs each as never retrieved: those records are dropped, no other."""
+    import logging
+
+    def record(msg: str, exc: Exception | None) -> logging.LogRecord:
+        info = (type(exc), exc, None) if exc else None
+        return logging.LogRecord("asyncio", logging.ERROR, __file__, 1, msg, (), info)
+
+    lost = ValueError("DATA_LOSS: Error opening \"zarr\" driver [tensorstore_spec='{}']")
+    drop = runfolder._drop_lost_read
+    assert not drop(record("Task exception was never retrieved\nfuture: <Task>", lost))
+    assert drop(record("Task exception was never retrieved", ValueError("mine")))
+    assert drop(record("Unclosed client session", lost))
+    assert drop(record("Task exception was never retrieved", None))
+
+
 def test_one_jsonl_reader_skips_cut_lines_and_truncation_keeps_lines(tmp_path: Path) -> None:
     path = tmp_path / "metrics.jsonl"
     good = ['{"generation": 0, "x": 0.1}', '{"generation": 2, "x": NaN}', '{"generation": 1}']
