@@ -149,7 +149,7 @@ def physics_record(sim: SimConfig) -> dict[str, Any]:
     overrides applied, and the sha256 of the model XML (``models/darwin_op.xml``)."""
     import mujoco
 
-    from mjxgp.sim.model import MODEL_PATH
+    from mjxgp.sim.model import MODEL_PATH, model_digest
     from mjxgp.sim.physics import build_model
 
     m = build_model(sim)
@@ -163,7 +163,7 @@ def physics_record(sim: SimConfig) -> dict[str, Any]:
         "dof": int(m.nv),  # 26 servo-held, fewer with sim.fixed_arms
         "sensors_each_substep": bool(sim.sensors_each_substep),
         "model": MODEL_PATH.name,
-        "model_sha256": hashlib.sha256(MODEL_PATH.read_bytes()).hexdigest(),
+        "model_sha256": model_digest(),
     }
 
 

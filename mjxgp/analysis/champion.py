@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import hashlib
 import json
 import math
 from pathlib import Path
@@ -44,7 +43,7 @@ from mjxgp import gp, runfolder
 from mjxgp.gp import GPConfig
 from mjxgp.gp.tokens import N_PROGRAMS
 from mjxgp.sim import Scenario, SimConfig
-from mjxgp.sim.model import MODEL_PATH
+from mjxgp.sim.model import model_digest
 
 FORMAT = "mjxgp-champion"
 VERSION = 1
@@ -68,11 +67,6 @@ class Champion:
     def label(self) -> str:
         p = self.provenance
         return str(p.get("label") or f"run{p.get('run', '?')} c{self.controller}")
-
-
-def model_digest(path: Path = MODEL_PATH) -> str:
-    """sha256 of the robot model file, so a champion says which robot it was evolved on."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def from_solution(

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,11 @@ class RobotIndex:
     leg_dof: np.ndarray  # int[2, 6] qvel addresses of the leg joints
     torque_limit: float  # N m, the servos' stall torque (actuator forcerange)
     speed_limit: float  # rad/s, the servos' no-load speed (custom numeric in the model)
+
+
+def model_digest(path: str | Path = MODEL_PATH) -> str:
+    """sha256 of the robot model file: which robot a run or a champion file evolved on."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def load_model(path: str | Path = MODEL_PATH) -> mujoco.MjModel:
