@@ -2,11 +2,17 @@
 
 Two evaluators are compiled for the whole module (compile time dominates on CPU): the
 hand-tuned gait on 30 s of flat ground, and GP programs on a 1 s scenario holding every
-terrain as a stage.
+terrain as a stage. The checks of two options (sensors in every physics step, worlds sharded
+over two devices) compare against the second, so each compiles only its own variant.
 """
 
 import dataclasses
 import functools
+import os
+import pickle
+import subprocess
+import sys
+import textwrap
 
 import jax
 import jax.numpy as jnp
@@ -124,3 +130,66 @@ def test_exploding_controller_is_flagged_and_penalised(gp_all_terrains):
     assert r.invalid[N - 1]
     assert np.isfinite(r.fitness[N - 1])
     assert r.fitness[N - 1] <= -ALL_TERRAINS.c_nan + 1.0
+
+
+def test_sensors_once_per_period_change_only_round_off(gp_programs, gp_all_terrains):
+    """With the sensors computed in a control period's last physics step only (the one the
+    controller reads; the default), the physics is the same in exact arithmetic; the compiled
+    loop differs, so float32 round-off may differ, by far less than a millimetre over a short
+    stage. Every terrain, the first 10 periods (a stage's states do not depend on its length)."""
+    short = dataclasses.replace(ALL_TERRAINS, duration_s=0.2)
+    each = make_evaluator(short, SimConfig(sensors_each_substep=True), record=True)(gp_programs)
+    a, b = jax.device_get(each).trajectory, gp_all_terrains.trajectory
+    t = a.qpos.shape[2]
+    ok = ~gp_all_terrains.invalid  # the exploding individual is restarted, not compared
+    np.testing.assert_allclose(b.qpos[ok, :, :t], a.qpos[ok], atol=1e-5)
+    np.testing.assert_allclose(b.inputs[ok, :, :t], a.inputs[ok], atol=1e-5)  # sensors read
+    np.testing.assert_array_equal(b.touch[:, :, :t], a.touch)
+    assert np.any(a.touch) and np.ptp(a.qpos[0, 0, :, 0]) > 1e-4  # read, and it moved
+
+
+SHARDED = textwrap.dedent(
+    """
+    import pickle, sys, jax, numpy as np
+    from mjxgp.sim import make_evaluator
+    assert len(jax.devices()) == 2, jax.devices()
+    with open(sys.argv[1], "rb") as f:
+        scenario, programs, expected = pickle.load(f)
+    two = make_evaluator(scenario, record=True)(programs)
+    for f, a in expected.items():
+        b = np.asarray(getattr(two, f))
+        assert a.shape == b.shape, (f, a.shape, b.shape)
+        if a.dtype == bool:
+            np.testing.assert_array_equal(a, b, err_msg=f)
+        else:  # the seeds walk: round-off; the random programs flail: it grows, chaotically
+            np.testing.assert_allclose(a[:2], b[:2], rtol=1e-5, atol=1e-6, err_msg=f)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-3, err_msg=f)
+    assert len(two.fitness.sharding.device_set) in (1, 2)
+    print("SHARDED-OK", np.asarray(two.forward).ravel()[:3])
+    """
+)
+
+
+def test_two_devices_equal_one(gp_programs, gp_all_terrains, tmp_path):
+    """Sharding the worlds over two devices gives the one-device result: flags identical,
+    displacements to float32 rounding (XLA vectorises a 4-world shard and an 8-world batch
+    differently, which moves the last bits; a flailing random program grows that to 1e-4 m
+    in 1 s, measured). 7 individuals, so padding is used. Runs in a subprocess with two forced
+    CPU host devices (XLA reads the flag at start-up)."""
+    n = N - 1
+    fields = ("fitness", "forward", "lateral", "fell", "invalid")
+    expected = {f: np.asarray(getattr(gp_all_terrains, f))[:n] for f in fields}
+    programs = jax.device_get(jax.tree.map(lambda x: x[:n], gp_programs))
+    job = tmp_path / "sharded.pkl"
+    job.write_bytes(pickle.dumps((ALL_TERRAINS, programs, expected)))
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
+    out = subprocess.run(
+        [sys.executable, "-c", SHARDED, str(job)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "SHARDED-OK" in out.stdout

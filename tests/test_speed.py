@@ -1,5 +1,6 @@
 """Issue 16's speed levers as options: the fixed-arms model, the solver settings, the
-sensors computed once per control period, and the benchmark's kernel census (CPU, small)."""
+sensors computed once per control period (checked in tests/test_sim_rollout.py, against
+its compiled evaluator), and the benchmark's kernel census (CPU, small)."""
 
 import jax
 import jax.numpy as jnp
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from mjxgp import speedbench
-from mjxgp.sim import Scenario, SimConfig, gait, make_evaluator
+from mjxgp.sim import SimConfig, gait
 from mjxgp.sim.model import ARM_HEAD_JOINTS, LEG_JOINTS, LEGS, robot_index, robot_model
 from mjxgp.sim.physics import build_model, initial_data
 
@@ -70,27 +71,6 @@ def test_kernel_census_counts_loop_trips_and_chains():
     assert per_trip >= 1 and three["kernels"] >= 3 * per_trip
     assert six["longest_chain"] > three["longest_chain"]
     assert sum(six["by_stage"].values()) == six["kernels"]
-
-
-def test_sensors_once_per_period_change_only_round_off():
-    """With the sensors computed in a control period's last physics step only (the one the
-    controller reads), the physics is the same in exact arithmetic; the compiled loop differs,
-    so float32 round-off may differ, by far less than a millimetre over a short stage."""
-    sc = Scenario(terrains=("flat",), duration_s=0.2)
-    params = gait.variants(2)
-    each, once = (
-        jax.device_get(
-            make_evaluator(sc, SimConfig(sensors_each_substep=e), rhs=gait.gait_rhs, record=True)(
-                params
-            )
-        )
-        for e in (True, False)
-    )
-    a, b = each.trajectory, once.trajectory
-    np.testing.assert_allclose(b.qpos, a.qpos, atol=1e-5)
-    np.testing.assert_allclose(b.inputs, a.inputs, atol=1e-5)  # the sensors the programs read
-    np.testing.assert_array_equal(b.touch, a.touch)
-    assert np.any(a.touch) and np.ptp(a.qpos[0, 0, :, 0]) > 1e-4  # read, and it moved
 
 
 def test_adopted_defaults_walk_the_seed_gait_like_the_servo_held_robot():
