@@ -463,15 +463,20 @@ def main(cfg: TrainConfig, *, make_evaluate: MakeEvaluate | None = None) -> int:
     )
     if new_default_folder:
         runfolder.link_latest(Path(cfg.out))
+    # SIGTERM (a scheduler's stop) checkpoints like Ctrl-C, for this call only: a caller that
+    # runs main in-process (tests, notebooks) gets its own handler back
     try:
-        signal.signal(signal.SIGTERM, _sigterm)
+        previous = signal.signal(signal.SIGTERM, _sigterm)
     except ValueError:  # not the main thread
-        pass
+        previous = None
     try:
         state = run(cfg, make_evaluate=make_evaluate or default_evaluator, started=started)
     except KeyboardInterrupt:
         print(f"\ninterrupted; continue with: {_resume_hint(cfg)}")
         return EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     done = int(state.generation)
     if done < cfg.generations:
         print(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 from pathlib import Path
 
 import jax
@@ -125,7 +126,16 @@ def test_interrupt_then_resume(full_run: Path, tmp_path: Path, monkeypatch) -> N
         return real_step(*a, **k)
 
     monkeypatch.setattr(evolve, "jit_step", interrupted)
-    assert _main(f"out={out}", "generations=3") == 130
+
+    def own(signum, frame):  # an in-process caller's own handler, back after the call
+        raise AssertionError("not called")
+
+    before = signal.signal(signal.SIGTERM, own)
+    try:
+        assert _main(f"out={out}", "generations=3") == 130
+        assert signal.getsignal(signal.SIGTERM) is own
+    finally:
+        signal.signal(signal.SIGTERM, before)
     monkeypatch.setattr(evolve, "jit_step", real_step)
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["1"]
     assert train.main([f"resume={out}"], make_evaluate=make_fake_evaluate) == 0
