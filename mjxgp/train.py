@@ -467,16 +467,17 @@ def main(cfg: TrainConfig, *, make_evaluate: MakeEvaluate | None = None) -> int:
     # runs main in-process (tests, notebooks) gets its own handler back
     try:
         previous = signal.signal(signal.SIGTERM, _sigterm)
+        installed = True
     except ValueError:  # not the main thread
-        previous = None
+        installed = False
     try:
         state = run(cfg, make_evaluate=make_evaluate or default_evaluator, started=started)
     except KeyboardInterrupt:
         print(f"\ninterrupted; continue with: {_resume_hint(cfg)}")
         return EXIT_INTERRUPTED
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        if installed:  # None: a handler set outside Python, which Python cannot put back
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
     done = int(state.generation)
     if done < cfg.generations:
         print(
