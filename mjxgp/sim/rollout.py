@@ -244,7 +244,7 @@ def substeps(
 ) -> tuple[mjx.Data, Any]:
     """A control period's n_sub physics steps, the ground placed before each. `command(d, i)`
     (sim.robust's delayed command) is applied before step i; `model` = (full, quiet) models
-    of a perturbed world. The sensors are computed in the last step only (the one the
+    of a perturbed world. The sensors are computed for the last step only (the one the
     controller reads) unless sim.sensors_each_substep; they never feed the physics, so the
     states are the same up to float32 round-off (the loop compiles differently). Returns the
     state and, when recording, servo_stats per step."""
@@ -253,18 +253,40 @@ def substeps(
     def one(dd: mjx.Data, i: jax.Array, mx: mjx.Model):
         if command is not None:
             dd = command(dd, i)
-        dd = mjx.step(mx, place(pl, dd, terrain))
-        return dd, (servo_stats(pl, dd) if pl.record else None)
+        dd = place(pl, dd, terrain)
+        before = (dd.qpos, dd.qvel, dd.act, dd.time)
+        dd = mjx.step(mx, dd)
+        return dd, before, (servo_stats(pl, dd) if pl.record else None)
 
     unroll = pl.sim.substep_unroll
     if quiet is full:
-        return jax.lax.scan(lambda dd, i: one(dd, i, full), d, jnp.arange(pl.n_sub), unroll=unroll)
-    head = jnp.arange(pl.n_sub - 1)
-    d, stats = jax.lax.scan(lambda dd, i: one(dd, i, quiet), d, head, unroll=unroll)
-    d, last = one(d, jnp.asarray(pl.n_sub - 1), full)
-    if pl.record:
-        stats = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), stats, last)
-    return d, stats
+        return jax.lax.scan(
+            lambda dd, i: one(dd, i, full)[::2], d, jnp.arange(pl.n_sub), unroll=unroll
+        )
+
+    def quiet_step(carry, i):
+        dd, before, stats = one(carry[0], i, quiet)
+        return (dd, before), stats
+
+    # One copy of the step in the loop (a second, sensing copy for the last step would double
+    # the compiled program): the last step's sensors are computed after it, from the state it
+    # integrated, which is all MuJoCo's sensor stage reads that the integrator changes.
+    start = (d.qpos, d.qvel, d.act, d.time)
+    (d, last), stats = jax.lax.scan(quiet_step, (d, start), jnp.arange(pl.n_sub), unroll=unroll)
+    return sense_before_integration(full, d, last), stats
+
+
+def sense_before_integration(mx: mjx.Model, d: mjx.Data, before: tuple[jax.Array, ...]) -> mjx.Data:
+    """`d` after an mjx.step without sensors, with the sensor readings that step would have
+    made: computed at its state before integration, `before` = (qpos, qvel, act, time); the
+    integrator changes nothing else the sensors read (MuJoCo's sensors run at the end of
+    mj_forward, and mj_step integrates after it)."""
+    after = (d.qpos, d.qvel, d.act, d.time)
+    qpos, qvel, act, time = before
+    d = d.replace(qpos=qpos, qvel=qvel, act=act, time=time)
+    d = mjx.sensor_acc(mx, mjx.sensor_vel(mx, mjx.sensor_pos(mx, d)))
+    qpos, qvel, act, time = after
+    return d.replace(qpos=qpos, qvel=qvel, act=act, time=time)
 
 
 def read_sensors(pl: Plant, d: mjx.Data, noise: tuple | None = None) -> jax.Array:
