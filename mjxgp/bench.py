@@ -36,6 +36,7 @@ import mujoco.rollout
 import numpy as np
 
 from mjxgp import cli, fsio, speedbench
+from mjxgp.analysis import replay
 from mjxgp.cli import ConfigError
 from mjxgp.gp import GPConfig, Programs, init_population, lower, next_generation, parse_population
 from mjxgp.gp.bench import interpreter_throughput
@@ -365,7 +366,12 @@ def bench_fidelity(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
     if any(t != "flat" for t in sc.terrains):
         return {"skipped": "the fidelity check runs open loop on flat ground only"}
     sc = dataclasses.replace(sc, duration_s=horizon)
-    r = make_evaluator(sc, cfg.sim, gp=cfg.gp)(programs)
+    # through the replay path (recorded, padded; the same values as training's evaluator):
+    # one compiled program for this and every replay of the same scenario and settings
+    n = int(programs.ops.shape[0])
+    r = replay.replay_mjx(
+        [jax.tree.map(operator.itemgetter(i), programs) for i in range(n)], sc, cfg.sim, cfg.gp
+    )
     valid = ~np.asarray(r.invalid)
     n_valid = int(valid.sum())
     if n_valid < 2:

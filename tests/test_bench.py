@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from mjxgp import bench
+from mjxgp import bench, runfolder
 from mjxgp.sim import SimConfig
 from mjxgp.sim.cpg import CPGConfig
 
@@ -25,15 +25,20 @@ def test_bad_settings_are_named(capsys) -> None:
 
 def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
     """With the reference equal to the simulated setting, MuJoCo C must match itself exactly
-    and MJX must agree with it: this checks the state indexing and fall rule of the C path."""
-    sim = SimConfig(cpg=CPGConfig(ramp_s=0.5))  # the smoke run's short ramp, so it moves
+    and MJX must agree with it: this checks the state indexing and fall rule of the C path.
+    At the smoke run's own settings (its short ramp, so it moves), so MJX replays it with the
+    evaluator the analysis tests compiled."""
+    run = runfolder.load_config(smoke_run)
+    sim = run.sim
+    assert sim == SimConfig(cpg=CPGConfig(ramp_s=0.5))
     cfg = bench.BenchConfig(
         population=8,
-        horizon_s=1.0,
+        horizon_s=run.scenario.duration_s,
         parts=("fidelity",),
         population_from=str(smoke_run),
         sim=sim,
         reference=sim,
+        gp=run.gp,
         out=str(tmp_path / "b.json"),
     )
     progs = bench.population(cfg)
