@@ -137,7 +137,12 @@ def test_old_folder_without_a_record_resumes_with_a_warning(
 
 
 @pytest.mark.parametrize(
-    "folder", ["experiments/results/flat_cpu64", "experiments/results/flat_h200_issue10/run"]
+    "folder",
+    [
+        "experiments/results/flat_cpu64",
+        "experiments/results/flat_h200_issue10/run",
+        "experiments/results/flat_issue10/run",
+    ],
 )
 def test_committed_runs_load_with_a_warning(folder: str, capsys) -> None:
     run = load_run(ROOT / folder)
