@@ -137,6 +137,11 @@ def test_elite_keeps_its_fitness_and_the_best_never_falls() -> None:
         best.append(np.asarray(m.best))
         if int(prev.generation) > 0:  # slot 0 holds the elite: its stored score, not a new one
             np.testing.assert_array_equal(state.fitness[..., 0], prev.fitness.max(-1))
+        # and the elite is the individual that score belongs to: slot 0 of the next population
+        # is this population's best by the fitness the curve reports (selection sees the same)
+        top = np.argmax(np.asarray(state.fitness), -1)[..., None, None, None]
+        best_ops = np.take_along_axis(np.asarray(prev.programs.ops), top, axis=2)[:, :, 0]
+        np.testing.assert_array_equal(np.asarray(state.programs.ops)[:, :, 0], best_ops)
     assert np.all(np.diff(np.stack(best), axis=0) >= 0)
     # without keeping the stored evaluation the same loop does fall: the test can fail
     raw = evolve.jit_init(cfg, KEY, SEEDS)[0]

@@ -468,6 +468,9 @@ def step(
     )
     ev = dataclasses.replace(ev, fitness=fitness)
     ev = keep_elite_evaluation(ev, state.parents, cfg.gp.elitism, state.generation)
+    # selection and the next elites see the kept scores too: with the fresh ones, the next
+    # generation's elite could be another individual than the one whose score slot 0 keeps
+    fitness = ev.fitness
     metrics = compute_metrics(state.programs, ev, state.generation)
 
     split = jax.vmap(jax.vmap(jax.random.split))(state.keys)  # [R, C, 2, 2]
