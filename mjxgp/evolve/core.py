@@ -468,9 +468,6 @@ def step(
     )
     ev = dataclasses.replace(ev, fitness=fitness)
     ev = keep_elite_evaluation(ev, state.parents, cfg.gp.elitism, state.generation)
-    # selection and the next elites see the kept scores too: with the fresh ones, the next
-    # generation's elite could be another individual than the one whose score slot 0 keeps
-    fitness = ev.fitness
     metrics = compute_metrics(state.programs, ev, state.generation)
 
     split = jax.vmap(jax.vmap(jax.random.split))(state.keys)  # [R, C, 2, 2]
@@ -479,8 +476,15 @@ def step(
     def vary(k: jax.Array, p: Programs, f: jax.Array, sensors: jax.Array):
         return gp.next_generation_with_stats(k, p, f, cfg.gp, sensors)
 
+    # selection and the next elites see the kept scores (ev.fitness), not the fresh ones: with
+    # those, the next elite could be another individual than the one whose score slot 0 keeps
     children, variation = _map_rc(
-        vary, var_keys, state.programs, fitness, sensors_mask(cfg), in_axes=("rc", "rc", "rc", "c")
+        vary,
+        var_keys,
+        state.programs,
+        ev.fitness,
+        sensors_mask(cfg),
+        in_axes=("rc", "rc", "rc", "c"),
     )
     new = EvolutionState(
         programs=children,

@@ -254,15 +254,18 @@ def substeps(
         if command is not None:
             dd = command(dd, i)
         dd = place(pl, dd, terrain)
-        before = (dd.qpos, dd.qvel, dd.act, dd.time)
+        before = integrated_state(dd)
         dd = mjx.step(mx, dd)
         return dd, before, (servo_stats(pl, dd) if pl.record else None)
 
     unroll = pl.sim.substep_unroll
     if quiet is full:
-        return jax.lax.scan(
-            lambda dd, i: one(dd, i, full)[::2], d, jnp.arange(pl.n_sub), unroll=unroll
-        )
+
+        def sensing_step(dd, i):
+            dd, _, stats = one(dd, i, full)
+            return dd, stats
+
+        return jax.lax.scan(sensing_step, d, jnp.arange(pl.n_sub), unroll=unroll)
 
     def quiet_step(carry, i):
         dd, before, stats = one(carry[0], i, quiet)
@@ -271,22 +274,31 @@ def substeps(
     # One copy of the step in the loop (a second, sensing copy for the last step would double
     # the compiled program): the last step's sensors are computed after it, from the state it
     # integrated, which is all MuJoCo's sensor stage reads that the integrator changes.
-    start = (d.qpos, d.qvel, d.act, d.time)
+    start = integrated_state(d)
     (d, last), stats = jax.lax.scan(quiet_step, (d, start), jnp.arange(pl.n_sub), unroll=unroll)
     return sense_before_integration(full, d, last), stats
 
 
+def integrated_state(d: mjx.Data) -> tuple[jax.Array, ...]:
+    """(qpos, qvel, act, time): all of mjx.Data that the Euler integrator changes and the
+    sensors read."""
+    return d.qpos, d.qvel, d.act, d.time
+
+
+def with_integrated_state(d: mjx.Data, state: tuple[jax.Array, ...]) -> mjx.Data:
+    """`d` with its integrated_state replaced by `state`."""
+    qpos, qvel, act, time = state
+    return d.replace(qpos=qpos, qvel=qvel, act=act, time=time)
+
+
 def sense_before_integration(mx: mjx.Model, d: mjx.Data, before: tuple[jax.Array, ...]) -> mjx.Data:
     """`d` after an mjx.step without sensors, with the sensor readings that step would have
-    made: computed at its state before integration, `before` = (qpos, qvel, act, time); the
+    made: computed at its state before integration, `before` (integrated_state); the
     integrator changes nothing else the sensors read (MuJoCo's sensors run at the end of
     mj_forward, and mj_step integrates after it)."""
-    after = (d.qpos, d.qvel, d.act, d.time)
-    qpos, qvel, act, time = before
-    d = d.replace(qpos=qpos, qvel=qvel, act=act, time=time)
-    d = mjx.sensor_acc(mx, mjx.sensor_vel(mx, mjx.sensor_pos(mx, d)))
-    qpos, qvel, act, time = after
-    return d.replace(qpos=qpos, qvel=qvel, act=act, time=time)
+    at_step = with_integrated_state(d, before)
+    sensed = mjx.sensor_acc(mx, mjx.sensor_vel(mx, mjx.sensor_pos(mx, at_step)))
+    return with_integrated_state(sensed, integrated_state(d))
 
 
 def read_sensors(pl: Plant, d: mjx.Data, noise: tuple | None = None) -> jax.Array:
