@@ -21,6 +21,7 @@ import pytest
 
 from mjxgp.gp import GPConfig, init_population, lower, parse, parse_population
 from mjxgp.sim import SCENARIOS, TERRAINS, Scenario, SimConfig, gait, make_evaluator
+from mjxgp.sim.fitness import fitness
 from mjxgp.sim.reference import simulate_stage
 from mjxgp.sim.rollout import lowered_rhs
 
@@ -102,8 +103,43 @@ def gp_programs():
 
 
 @pytest.fixture(scope="module")
-def gp_all_terrains(gp_programs):
-    return jax.device_get(make_evaluator(ALL_TERRAINS, record=True)(gp_programs))
+def all_terrains_evaluator():
+    return make_evaluator(ALL_TERRAINS, record=True)
+
+
+@pytest.fixture(scope="module")
+def gp_all_terrains(gp_programs, all_terrains_evaluator):
+    return jax.device_get(all_terrains_evaluator(gp_programs))
+
+
+def test_a_scenario_of_the_same_shape_shares_the_compile(
+    gp_programs, gp_all_terrains, all_terrains_evaluator
+):
+    """The terrains, the early stop and eq. 8's coefficients are data of the compiled
+    evaluation: the stages in reverse order give the results in reverse order, with the
+    new coefficients, and nothing is compiled again. Another duration is refused."""
+    flipped = dataclasses.replace(
+        ALL_TERRAINS, terrains=TERRAINS[::-1], max_forward_m=None, c_fall=0.7, c_nan=3.0
+    )
+    before = all_terrains_evaluator.core._cache_size()
+    ev = all_terrains_evaluator.on(flipped)
+    r = jax.device_get(ev(gp_programs))
+    assert all_terrains_evaluator.core._cache_size() == before
+    a = gp_all_terrains
+    for f in ("forward", "lateral", "fell"):
+        np.testing.assert_array_equal(getattr(r, f), getattr(a, f)[:, ::-1], err_msg=f)
+    np.testing.assert_array_equal(r.trajectory.qpos, a.trajectory.qpos[:, ::-1])
+    expected = fitness(a.forward, a.lateral, a.fell, a.invalid, 0.7, 3.0)
+    np.testing.assert_allclose(r.fitness, expected, rtol=1e-6, atol=1e-7)  # summed reversed
+    assert np.all(a.forward < ALL_TERRAINS.max_forward_m)  # so the limit's removal is moot
+    # the early stop is data too: at 0.1 mm, the worlds that went further stop there
+    stop = jax.device_get(ev.on(dataclasses.replace(flipped, max_forward_m=1e-4))(gp_programs))
+    assert all_terrains_evaluator.core._cache_size() == before
+    went = r.forward > 1e-3
+    assert went.any() and np.all(stop.forward[went] >= 1e-4)
+    assert np.all(stop.forward[went] < r.forward[went])
+    with pytest.raises(ValueError, match="do not fit"):
+        all_terrains_evaluator.on(dataclasses.replace(ALL_TERRAINS, duration_s=2.0))
 
 
 def test_population_rollout_on_every_terrain(gp_all_terrains):

@@ -1,8 +1,10 @@
 """Replaying individuals: batched in MJX (one evaluator call for all of them) and in MuJoCo C.
 
-Evaluators are cached by (scenario, sim, gp) and the batch is padded to a power of two, so
-replays of different numbers of individuals share one compiled function (a compile is ~30 s
-on a small CPU).
+Evaluators are cached by the scenario's shape (stage count and duration), sim and gp, and the
+batch is padded to a power of two, so replays of different numbers of individuals, and of
+scenarios that differ only in their terrains, early stop or eq. 8's coefficients (the full
+slope beside the training's flat stage, the converse beside the lower slopes), share one
+compiled function (a compile is ~30 s on a small CPU).
 
 Bit-for-bit reproduction of a stored fitness needs the training's batch layout: XLA's results
 for one world depend slightly on the batch size and the world's position in it (vector lanes),
@@ -32,7 +34,7 @@ from mjxgp.analysis import plausibility
 from mjxgp.analysis.runs import Solution
 from mjxgp.gp import GPConfig
 from mjxgp.gp.tokens import N_OPEN_LOOP_INPUTS
-from mjxgp.sim import Scenario, SimConfig, gp_rhs, make_evaluator
+from mjxgp.sim import Evaluator, Scenario, SimConfig, gp_rhs, make_evaluator
 
 MIN_BATCH = 32
 
@@ -141,12 +143,17 @@ def switched_rhs(params: tuple[gp.Programs, jax.Array], inputs: jax.Array, cfg: 
     return gp_rhs(programs, jax.numpy.where(keep, inputs, 0.0), cfg)
 
 
+def evaluator(scenario: Scenario, sim: SimConfig, gp_cfg: GPConfig) -> Evaluator:
+    """The jitted MJX evaluator of ``(Programs[N, 4, L], feedback bool[N])`` on `scenario`,
+    with trajectories recorded; compiled once per shape of scenario (see the module's text)."""
+    shape = Scenario(terrains=("flat",) * scenario.n_stages, duration_s=scenario.duration_s)
+    return _evaluator_of_shape(shape, sim, gp_cfg).on(scenario)
+
+
 @functools.cache
-def evaluator(scenario: Scenario, sim: SimConfig, gp_cfg: GPConfig) -> Any:
-    """The jitted MJX evaluator of ``(Programs[N, 4, L], feedback bool[N])`` with trajectories
-    recorded (cached: built once per key)."""
+def _evaluator_of_shape(shape: Scenario, sim: SimConfig, gp_cfg: GPConfig) -> Evaluator:
     rhs = functools.partial(switched_rhs, cfg=gp_cfg)
-    return make_evaluator(scenario, sim, feedback=True, record=True, rhs=rhs)
+    return make_evaluator(shape, sim, feedback=True, record=True, rhs=rhs)
 
 
 def replay_mjx(

@@ -182,12 +182,9 @@ class Plant:
     radius: jax.Array  # f32[8] foot sphere radii
     feet: jax.Array  # int[2] foot bodies
     contact_rows: tuple[np.ndarray, np.ndarray]  # normal_rows
-    max_forward: float  # m: a stage stops early there (inf: never)
 
 
-def make_plant(
-    scenario: Scenario, sim: SimConfig, feedback: bool, record: bool, rhs: RightHandSide
-) -> Plant:
+def make_plant(sim: SimConfig, feedback: bool, record: bool, rhs: RightHandSide) -> Plant:
     """The Plant of the robot model under `sim` (build_model)."""
     m = build_model(sim)
     mx = mjx.put_model(m)
@@ -212,7 +209,6 @@ def make_plant(
         radius=jnp.asarray(m.geom_size[idx.sphere_geoms, 0]),
         feet=jnp.asarray(idx.foot_bodies),
         contact_rows=normal_rows(mx, mjx.make_data(m)),
-        max_forward=np.inf if scenario.max_forward_m is None else scenario.max_forward_m,
     )
 
 
@@ -316,7 +312,7 @@ def read_sensors(pl: Plant, d: mjx.Data, noise: tuple | None = None) -> jax.Arra
 
 
 def end_period(
-    pl: Plant, d: mjx.Data, d0: mjx.Data, w: _World, z, bad, terrain: jax.Array
+    pl: Plant, d: mjx.Data, d0: mjx.Data, w: _World, z, bad, terrain: jax.Array, max_forward
 ) -> _World:
     """After a period's physics: restart a blown-up world, track displacement and falls."""
     torso = pl.idx.torso_body
@@ -328,7 +324,7 @@ def end_period(
     fell_now = fallen(pos, d.xmat[torso, 2, 2], terrain, pl.sim) & finite
     live = ~w.done
     disp = jnp.where(live & finite, disp_now, w.disp)
-    done = w.done | ~finite | fell_now | (disp[0] >= pl.max_forward)
+    done = w.done | ~finite | fell_now | (disp[0] >= max_forward)
     return _World(
         data=d,
         z=z,
@@ -364,7 +360,9 @@ def period_record(pl: Plant, w: _World, inputs: jax.Array, stats: tuple) -> tupl
     )
 
 
-def control_period(pl: Plant, params: Any, terrain: jax.Array, d0: mjx.Data, w: _World, k):
+def control_period(
+    pl: Plant, params: Any, terrain: jax.Array, max_forward, d0: mjx.Data, w: _World, k
+):
     """One control period of one world: read the sensors, step the controller, command the
     servos, run the physics substeps, then end_period (and the Trajectory row if recording)."""
     cpg = pl.sim.cpg
@@ -374,12 +372,12 @@ def control_period(pl: Plant, params: Any, terrain: jax.Array, d0: mjx.Data, w: 
     inputs = program_inputs(w.z, k, sensors, cpg)[:, 0] if pl.record else None
     d = w.data.replace(ctrl=w.data.ctrl.at[pl.leg_ctrl].set(q.ravel()))
     d, stats = substeps(pl, d, terrain)
-    w = end_period(pl, d, d0, w, z, bad, terrain)
+    w = end_period(pl, d, d0, w, z, bad, terrain, max_forward)
     return w, (period_record(pl, w, inputs, stats) if pl.record else None)
 
 
 def robust_period(
-    pl: Plant, params, terrain, model: mjx.Model, w: _World, k, p: Perturbation
+    pl: Plant, params, terrain, max_forward, model: mjx.Model, w: _World, k, p: Perturbation
 ) -> tuple[_World, None]:
     """control_period in a perturbed world (mjxgp.sim.randomise gives the semantics)."""
     cpg = pl.sim.cpg
@@ -398,7 +396,7 @@ def robust_period(
         quiet = model.replace(opt=model.opt.replace(disableflags=pl.mx_quiet.opt.disableflags))
     d, _ = substeps(pl, d, terrain, command, (model, quiet))
     d = d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))  # arrived by the period's end
-    return end_period(pl, d, w.start, w, z, bad, terrain), None
+    return end_period(pl, d, w.start, w, z, bad, terrain, max_forward), None
 
 
 def world_start(pl: Plant, model: mjx.Model, d: mjx.Data, pose: jax.Array, terrain) -> mjx.Data:
@@ -413,23 +411,68 @@ def world_start(pl: Plant, model: mjx.Model, d: mjx.Data, pose: jax.Array, terra
     return mjx.forward(model, d.replace(qpos=qpos.at[2].add(lift)))
 
 
+@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Stages:
-    """The scenario's stages as the evaluation loop sees them (constants under jit)."""
+    """A scenario as the evaluation loop reads it: data, an argument of the compiled
+    evaluation, so that scenarios of one shape (stage count and duration) share one compile."""
 
     start: mjx.Data  # [S, ...] each stage's start state, on its terrain
     terrains: jax.Array  # int32[S] terrain ids
-    steps: int  # control periods per stage
+    max_forward: np.float32  # m: a stage stops early there (inf: never)
+    c_fall: np.float32  # eq. 8's penalty coefficients
+    c_nan: np.float32
+
+
+def stage_periods(scenario: Scenario, sim: SimConfig) -> int:
+    """Control periods per stage: the evaluation loop's length (fixed when compiled)."""
+    return round(scenario.duration_s / sim.cpg.control_dt)
 
 
 def make_stages(pl: Plant, scenario: Scenario) -> Stages:
     """The Stages of `scenario` for the robot of `pl`."""
     m, cpg = pl.m, pl.sim.cpg
-    steps = round(scenario.duration_s / cpg.control_dt)
-    terrains = jnp.asarray([terrain_id(t) for t in scenario.terrains], jnp.int32)
     starts = [mjx.put_data(m, initial_data(m, t, cpg)) for t in scenario.terrains]
-    start = jax.tree.map(lambda *xs: jnp.stack(xs), *starts)  # [S, ...]
-    return Stages(start=start, terrains=terrains, steps=steps)
+    limit = np.inf if scenario.max_forward_m is None else scenario.max_forward_m
+    # host (numpy) arrays: committed to no device, so a sharded evaluation places them itself
+    return Stages(
+        start=jax.tree.map(lambda *xs: np.stack(xs), *starts),  # [S, ...]
+        terrains=np.asarray([terrain_id(t) for t in scenario.terrains], np.int32),
+        max_forward=np.float32(limit),
+        c_fall=np.float32(scenario.c_fall),
+        c_nan=np.float32(scenario.c_nan),
+    )
+
+
+@dataclasses.dataclass(frozen=True, eq=False)  # hashed by identity, as a function is
+class Evaluator:
+    """make_evaluator's result: ``evaluator(params, key=None) -> EvalResult`` on its
+    scenario. ``on(other)`` is the same compiled evaluation on another scenario of the same
+    shape (stage count and duration): terrains, early stop and eq. 8's coefficients are
+    data, so it compiles nothing new."""
+
+    scenario: Scenario
+    stages: Stages
+    plant: Plant
+    # core(params, stages, key) -> EvalResult, jitted
+    core: Callable[[Any, Stages, Any], EvalResult]
+
+    def __call__(self, params: Any, key: Any = None) -> EvalResult:
+        return self.core(params, self.stages, key)
+
+    def on(self, scenario: Scenario) -> Evaluator:
+        """The evaluator of `scenario`, sharing this one's compiled evaluation."""
+        if scenario.n_stages != self.scenario.n_stages or stage_periods(
+            scenario, self.plant.sim
+        ) != stage_periods(self.scenario, self.plant.sim):
+            raise ValueError(
+                f"Evaluator.on: {scenario.n_stages} stage(s) of {scenario.duration_s:g} s "
+                f"do not fit an evaluator compiled for {self.scenario.n_stages} of "
+                f"{self.scenario.duration_s:g} s"
+            )
+        return dataclasses.replace(
+            self, scenario=scenario, stages=make_stages(self.plant, scenario)
+        )
 
 
 def world_sharding(devices: Sequence[jax.Device]) -> Callable[[Any], Any]:
@@ -477,7 +520,7 @@ def fresh_worlds(data: mjx.Data, batch: tuple[int, ...], cpg: Any, per_stage: bo
 
 
 def nominal_result(
-    w: _World, rec: tuple | None, n_real: int, scenario: Scenario, record: bool
+    w: _World, rec: tuple | None, n_real: int, stages: Stages, record: bool
 ) -> EvalResult:
     """The EvalResult of worlds [N + pad, S] after the last period (rec: the scanned
     Trajectory rows [T, N + pad, S, ...] when recording); padding dropped."""
@@ -489,7 +532,7 @@ def nominal_result(
         # scan stacks time first: [T, N, S, ...] -> [N, S, T, ...]
         traj = Trajectory(*(jnp.moveaxis(r[:, :n_real], 0, 2) for r in rec))
     return EvalResult(
-        fitness=fitness(forward, lateral, w.fell, invalid, scenario.c_fall, scenario.c_nan),
+        fitness=fitness(forward, lateral, w.fell, invalid, stages.c_fall, stages.c_nan),
         forward=forward,
         lateral=lateral,
         fell=w.fell,
@@ -498,10 +541,10 @@ def nominal_result(
     )
 
 
-def robust_result(w: _World, n_real: int, scenario: Scenario, robust: RobustConfig) -> EvalResult:
+def robust_result(w: _World, n_real: int, stages: Stages, robust: RobustConfig) -> EvalResult:
     """The EvalResult of perturbed worlds [N + pad, S, k] after the last period: eq. 8 per
     world column, aggregated over the k columns (randomise.aggregate); padding dropped."""
-    s, k = scenario.n_stages, robust.k
+    s, k = stages.terrains.shape[0], robust.k
     w = jax.tree.map(lambda a: a[:n_real], dataclasses.replace(w, data=None, start=None))
     forward, lateral, fell = w.disp[..., 0], w.disp[..., 1], w.fell  # [N, S, k]
     invalid = jnp.any(w.invalid, axis=1)  # [N, k]: v_nan of a column is any stage's
@@ -511,8 +554,8 @@ def robust_result(w: _World, n_real: int, scenario: Scenario, robust: RobustConf
         columns(lateral),
         columns(fell),
         invalid.reshape(-1),
-        scenario.c_fall,
-        scenario.c_nan,
+        stages.c_fall,
+        stages.c_nan,
     ).reshape(n_real, k)
     fit, rep = aggregate(f, robust.aggregate, robust.quantile)
     pick = lambda x: jnp.take_along_axis(x, rep[:, None, None], 2)[:, :, 0]  # noqa: E731
@@ -536,10 +579,10 @@ def make_evaluator(
     prepare: Callable[[Any], Any] | None = None,
     gp: GPConfig | None = None,
     devices: Sequence[jax.Device] | None = None,
-) -> Callable[[Any], EvalResult]:
+) -> Evaluator:
     """Build the jitted population evaluation for a scenario.
 
-    The returned function `evaluate(params, key=None)` takes the individuals' parameters with
+    The returned Evaluator `evaluate(params, key=None)` takes the individuals' parameters with
     a leading axis N and returns an EvalResult. With sim.robust enabled (and `record` off:
     recording replays the unperturbed world) `key` is required: uint32[N, 2] (one per
     individual), uint32[2] (one for all), or a Perturbation[N, S, k] given outright; world
@@ -549,7 +592,8 @@ def make_evaluator(
     `rhs(params_i, inputs)` may be given (mjxgp.sim.cpg), with an optional `prepare(params)`
     applied once to the whole batch before the loop. `feedback=False` replaces
     every sensor input by zero (the paper's disabled-feedback test). `record=True` adds the
-    trajectories; with it off, nothing is stacked over time.
+    trajectories; with it off, nothing is stacked over time. `evaluate.on(other)` evaluates
+    another scenario of the same stage count and duration with the same compiled program.
 
     The worlds are sharded over `devices` (default: every local device) along the individual
     axis, padded to a multiple of the device count; each world's arithmetic is unchanged, so
@@ -559,62 +603,73 @@ def make_evaluator(
     robust = sim.robust if not record else RobustConfig()
     if rhs is None:
         rhs, prepare = functools.partial(lowered_rhs, cfg=gp or GPConfig()), lower
-    pl = make_plant(scenario, sim, feedback, record, rhs)
-    stages = make_stages(pl, scenario)
+    pl = make_plant(sim, feedback, record, rhs)
     devices = list(devices) if devices is not None else jax.local_devices()
     build = robust_evaluator if robust.enabled else nominal_evaluator
-    return build(pl, stages, scenario, prepare, world_sharding(devices), len(devices))
+    core = build(
+        pl,
+        stage_periods(scenario, sim),
+        scenario.n_stages,
+        prepare,
+        world_sharding(devices),
+        len(devices),
+    )
+    return Evaluator(scenario=scenario, stages=make_stages(pl, scenario), plant=pl, core=core)
 
 
 def nominal_evaluator(
     pl: Plant,
-    stages: Stages,
-    scenario: Scenario,
+    steps: int,
+    n_stages: int,
     prepare: Callable[[Any], Any] | None,
     shard: Callable[[Any], Any],
     n_devices: int,
 ) -> Callable[..., EvalResult]:
-    """make_evaluator's evaluation without sim.robust: worlds [N, S], one model."""
+    """make_evaluator's evaluation without sim.robust: worlds [N, S], one model; `steps`
+    control periods per stage."""
     # worlds: [N individuals, S stages]; params are shared by the stages of an individual
-    over_stages = jax.vmap(functools.partial(control_period, pl), in_axes=(None, 0, 0, 0, None))
-    over_worlds = jax.vmap(over_stages, in_axes=(0, None, None, 0, None))
+    over_stages = jax.vmap(
+        functools.partial(control_period, pl), in_axes=(None, 0, None, 0, 0, None)
+    )
+    over_worlds = jax.vmap(over_stages, in_axes=(0, None, None, None, 0, None))
 
     @jax.jit
-    def evaluate(params: Any, key: Any = None) -> EvalResult:
+    def evaluate(params: Any, stages: Stages, key: Any = None) -> EvalResult:
+        del key  # one deterministic world per individual and stage
         n_real = jax.tree.leaves(params)[0].shape[0]
         params = pad_individuals(params, n_devices)
         n = jax.tree.leaves(params)[0].shape[0]
         params = shard(params if prepare is None else prepare(params))
-        world = fresh_worlds(stages.start, (n, scenario.n_stages), pl.sim.cpg, per_stage=True)
+        world = fresh_worlds(stages.start, (n, n_stages), pl.sim.cpg, per_stage=True)
 
         def body(w, k):
-            w, rec = over_worlds(params, stages.terrains, stages.start, w, k)
+            w, rec = over_worlds(params, stages.terrains, stages.max_forward, stages.start, w, k)
             return shard(w), rec
 
-        w, rec = jax.lax.scan(body, shard(world), jnp.arange(stages.steps))
-        return nominal_result(w, rec, n_real, scenario, pl.record)
+        w, rec = jax.lax.scan(body, shard(world), jnp.arange(steps))
+        return nominal_result(w, rec, n_real, stages, pl.record)
 
     return evaluate
 
 
 def robust_evaluator(
     pl: Plant,
-    stages: Stages,
-    scenario: Scenario,
+    steps: int,
+    n_stages: int,
     prepare: Callable[[Any], Any] | None,
     shard: Callable[[Any], Any],
     n_devices: int,
 ) -> Callable[..., EvalResult]:
     """make_evaluator's evaluation with sim.robust: worlds [N, S, k], each its own model."""
     mx, nom, robust, cpg = pl.mx, nominal(pl.m, pl.idx), pl.sim.robust, pl.sim.cpg
-    s, k = scenario.n_stages, robust.k
+    s, k = n_stages, robust.k
     # the randomised fields are batched per world (in_axes 0), the rest of the model shared
     axes = jax.tree.map(lambda _: None, mx).tree_replace({f: 0 for f in MODEL_FIELDS})
     base = {f: getattr(mx, f) for f in MODEL_FIELDS}
     period, start_of = functools.partial(robust_period, pl), functools.partial(world_start, pl)
-    over_k = jax.vmap(period, in_axes=(None, None, axes, 0, None, 0))
-    over_s = jax.vmap(over_k, in_axes=(None, 0, axes, 0, None, 0))
-    over_n = jax.vmap(over_s, in_axes=(0, None, axes, 0, None, 0))
+    over_k = jax.vmap(period, in_axes=(None, None, None, axes, 0, None, 0))
+    over_s = jax.vmap(over_k, in_axes=(None, 0, None, axes, 0, None, 0))
+    over_n = jax.vmap(over_s, in_axes=(0, None, None, axes, 0, None, 0))
     starts = jax.vmap(  # [N, S, k]: stages read their own start and terrain
         jax.vmap(jax.vmap(start_of, in_axes=(axes, None, 0, None)), in_axes=(axes, 0, 0, 0)),
         in_axes=(axes, None, 0, None),
@@ -623,20 +678,21 @@ def robust_evaluator(
 
     @jax.jit
     def draw(keys: jax.Array) -> Perturbation:
-        return draw_worlds(keys, s, robust, nom, cpg.control_dt, stages.steps)
+        return draw_worlds(keys, s, robust, nom, cpg.control_dt, steps)
 
-    def evaluate(params: Any, key: Any = None) -> EvalResult:
+    def evaluate(params: Any, stages: Stages, key: Any = None) -> EvalResult:
         """Drawn worlds and given ones share one compiled evaluation (`run`)."""
         if key is None:
             raise ValueError("sim.robust.enabled: the evaluation needs a key (or perturbations)")
         if isinstance(key, Perturbation):
-            return run(params, key)
+            return run(params, key, stages)
         n_real = jax.tree.leaves(params)[0].shape[0]
         key = jnp.asarray(key)
-        return run(params, draw(jnp.broadcast_to(key, (n_real, 2)) if key.ndim == 1 else key))
+        keys = jnp.broadcast_to(key, (n_real, 2)) if key.ndim == 1 else key
+        return run(params, draw(keys), stages)
 
     @jax.jit
-    def run(params: Any, pert: Perturbation) -> EvalResult:
+    def run(params: Any, pert: Perturbation, stages: Stages) -> EvalResult:
         n_real = jax.tree.leaves(params)[0].shape[0]
         params, pert = pad_individuals((params, pert), n_devices)
         n = jax.tree.leaves(params)[0].shape[0]
@@ -647,10 +703,10 @@ def robust_evaluator(
         world = fresh_worlds(d0, (n, s, k), cpg, per_stage=False)
 
         def body(w, t):
-            w, _ = over_n(params, stages.terrains, model, w, t, pert)
+            w, _ = over_n(params, stages.terrains, stages.max_forward, model, w, t, pert)
             return shard(w), None
 
-        w, _ = jax.lax.scan(body, shard(world), jnp.arange(stages.steps))
-        return robust_result(w, n_real, scenario, robust)
+        w, _ = jax.lax.scan(body, shard(world), jnp.arange(steps))
+        return robust_result(w, n_real, stages, robust)
 
     return evaluate
