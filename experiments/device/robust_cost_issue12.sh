@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
-# Issue 12, item 5, in one device call (about 4 minutes on an H100): seconds per generation of
+# Issue 12, item 5, in one device call (about 7.5 minutes on an H100): seconds per generation of
 # sim.robust at k = 1, 4, 8 and 16 perturbed worlds per individual, population 500, flat, 30 s,
 # at today's default sim settings, with the paper's single evaluation (sim.robust off) in the
 # same process. What is timed is the whole batched evaluation (a generation less its
 # millisecond variation step): `python -m mjxgp.bench parts=[robust_cost]`
 # (mjxgp/speedbench.py), every evaluation compiled at once on all cores, called once, then
 # timed in turn in each of REPEATS rounds. JSON, log and card go to $OUT; the table is last.
+# On an H100 (2026-12-15) lowering and compiling the five took 3.5 to 4.5 minutes and one round
+# of calls 53 s, so a call of 330 s was cut before its first timed round: give it BUDGET_S 540.
 # A CPU dry run with tiny sizes (checks the commands, not the speed):
 #   OUT=/tmp/o12 SMOKE=1 bash experiments/device/robust_cost_issue12.sh
 set -uo pipefail
 T0=$SECONDS
-BUDGET_S=${BUDGET_S:-420}
+BUDGET_S=${BUDGET_S:-540}
 OUT=${OUT:-/tmp/robust_cost_issue12}
 mkdir -p "$OUT"
 source experiments/device/setup.sh
