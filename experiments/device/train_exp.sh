@@ -7,7 +7,7 @@
 # $OUT/$NAME.tar.gz. Call again, carrying runs/$NAME and .whl, after unpacking that archive
 # into runs/, until it prints "finished".
 set -uo pipefail
-: "${NAME:?set NAME, the run folder's name under runs/}"
+: "${NAME:?set NAME to the run folder under runs/}"
 source experiments/device/setup.sh --require-wheels
 device_card
 RUN=runs/$NAME
