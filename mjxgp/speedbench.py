@@ -136,6 +136,11 @@ def compile_all(lowered: Mapping[Any, Any], threads: int) -> dict[Any, Any]:
         return {k: f.result() for k, f in futures.items()}
 
 
+def _say(part: str) -> Callable[[str], None]:
+    """Progress lines of a bench part, flushed at once (a device call may be cut off)."""
+    return lambda msg: print(f"[bench] {part}: {msg}", flush=True)
+
+
 def bench_levers(cfg: Any) -> dict[str, Any]:
     """Physics-only ms per batch step of each of `cfg.levers` at `cfg.lever_worlds` (MJX),
     and of as_is and the last lever at `cfg.lever_c_worlds` in MuJoCo C (the same model and
@@ -168,12 +173,14 @@ def bench_levers(cfg: Any) -> dict[str, Any]:
     print(f"[bench] levers: compiling {len(lowered)} executables", flush=True)
     compiled = compile_all(lowered, cfg.compile_threads or os.cpu_count() or 1)
     compile_s = time.perf_counter() - t0
+    print(f"[bench] levers: compiled in {compile_s:.1f} s", flush=True)
     calls: dict[tuple[str, str, int], Callable[[], Any]] = {}
     for (name, n), exe in compiled.items():
         calls[name, "mjx", n] = lambda e=exe, x=inputs[name, n]: jax.block_until_ready(e(x).qpos)
         calls[name, "mjx", n]()  # warm-up
     calls.update(c_calls)
-    times = interleaved(calls, cfg.repeats)  # in turn: a load change falls on every lever alike
+    # in turn: a load change falls on every lever alike
+    times = interleaved(calls, cfg.repeats, say=_say("levers"))
     for (name, sim, n), ts in times.items():
         k = rows[name]["steps"] if sim == "mjx" else steps
         rows[name][f"{sim}_{n}"] = {
@@ -726,6 +733,7 @@ def bench_robust_cost(
     print(f"[bench] robust_cost: compiling {len(lowered)} evaluations", flush=True)
     compiled = compile_all(lowered, cfg.compile_threads or os.cpu_count() or 1)
     compile_s = time.perf_counter() - t0
+    print(f"[bench] robust_cost: compiled in {compile_s:.1f} s", flush=True)
     rows: dict[str, dict[str, Any]] = {}
     calls = {}
     for name, exe in compiled.items():
@@ -750,7 +758,8 @@ def bench_robust_cost(
             f"{rows[name]['first_call_s']:.3f} s",
             flush=True,
         )
-    times = interleaved(calls, cfg.repeats)  # in turn: a load change falls on every k alike
+    # in turn: a load change falls on every k alike
+    times = interleaved(calls, cfg.repeats, say=_say("robust_cost"))
     steps = round(horizon / build_model(cfg.sim).opt.timestep)
     for name, ts in times.items():
         med = statistics.median(ts)

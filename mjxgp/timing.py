@@ -35,11 +35,18 @@ def timed(fn: Callable[[], Any], repeats: int) -> dict[str, Any]:
     }
 
 
-def interleaved(calls: Mapping[Hashable, Callable[[], Any]], repeats: int) -> dict[Any, list]:
+def interleaved(
+    calls: Mapping[Hashable, Callable[[], Any]],
+    repeats: int,
+    say: Callable[[str], None] | None = None,
+) -> dict[Any, list]:
     """Seconds of ``repeats`` rounds over every call in turn, so that a change of load falls
-    on all of them alike; ``{key: [seconds per round]}``. Warm the calls up first."""
+    on all of them alike; ``{key: [seconds per round]}``. Warm the calls up first. ``say``
+    gets a line per timed call as it ends, so a run cut off midway leaves what it measured."""
     times: dict[Any, list[float]] = {k: [] for k in calls}
-    for _ in range(repeats):
+    for r in range(repeats):
         for key, call in calls.items():
             times[key] += repeat_times(call, 1)
+            if say is not None:
+                say(f"round {r + 1}/{repeats}, {key}: {times[key][-1]:.4f} s")
     return times

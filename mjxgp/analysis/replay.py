@@ -3,7 +3,8 @@
 Evaluators are cached by the scenario's shape (stage count and duration), sim and gp, and the
 batch is padded to a power of two, so replays of different numbers of individuals, and of
 scenarios that differ only in their terrains, early stop or eq. 8's coefficients (the
-converse beside the lower slopes of a slope run), share one compiled function (a compile is ~30 s on a small CPU).
+converse beside the lower slopes of a slope run), share one compiled function (a compile
+is ~30 s on a small CPU).
 
 Bit-for-bit reproduction of a stored fitness needs the training's batch layout: XLA's results
 for one world depend slightly on the batch size and the world's position in it (vector lanes),
