@@ -2,7 +2,9 @@
 
 All individuals and all stages advance together: one lax.scan over control periods, each
 period vmapped over worlds (individuals x stages) and holding an inner scan over the physics
-substeps. There is no Python loop over individuals, stages or steps.
+substeps. There is no Python loop over individuals, stages or steps. The robot and the
+settings are compiled in; the scenario's stages are data (Stages), so scenarios of one shape
+share a compile (Evaluator.on).
 
 With sim.robust enabled (mjxgp.sim.randomise) the worlds are individuals x stages x k, each
 with its own drawn conditions: the randomised model fields are batched per world (vmapped
