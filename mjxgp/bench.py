@@ -302,7 +302,7 @@ def bench_c(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
     if any(t != "flat" for t in sc.terrains):
         return {"skipped": "the C baseline runs open loop on flat ground only"}
     pool = _CPool(cfg.sim, cfg.c_threads)
-    steps = round(horizon / cfg.sim.cpg.control_dt)
+    steps = cfg.sim.cpg.periods(horizon)
     ctrl = open_loop_controls(programs, steps, cfg.sim, cfg.gp)
     ctrl = np.repeat(ctrl, cfg.sim.n_substeps(pool.m), axis=1)
     n, nstep = ctrl.shape[0], ctrl.shape[1]
@@ -328,7 +328,7 @@ def c_outcomes(
     of physics steps after the fall. `chunk` individuals at a time
     bound the memory of the recorded states."""
     pool = _CPool(sim, threads)
-    steps = round(horizon / sim.cpg.control_dt)
+    steps = sim.cpg.periods(horizon)
     commands = open_loop_controls(programs, steps, sim, gp)
     n_sub = sim.n_substeps(pool.m)
     x0 = pool.state0[_TORSO_POS]
@@ -424,7 +424,7 @@ def transfer_worlds(cfg: BenchConfig, horizon: float) -> Any:
     sc = SCENARIOS[cfg.scenario]
     m = build_model(cfg.reference)
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.transfer_seed), TRANSFER_STREAM)
-    steps = round(horizon / cfg.reference.cpg.control_dt)
+    steps = cfg.reference.cpg.periods(horizon)
     nom = nominal(m, robot_index(m))
     dt = cfg.reference.cpg.control_dt
     worlds = draw_worlds(key[None], sc.n_stages, cfg.transfer, nom, dt, steps)

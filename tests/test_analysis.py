@@ -56,7 +56,7 @@ def test_mjx_replay_reproduces_stored_fitness(smoke_run) -> None:
     np.testing.assert_allclose(rp.fitness, stored, atol=1e-5, rtol=0)
     np.testing.assert_allclose(rp.forward, np.stack([s.forward for s in run.solutions]), atol=1e-5)
     np.testing.assert_allclose(rp.lateral, np.stack([s.lateral for s in run.solutions]), atol=1e-5)
-    t = round(cfg.scenario.duration_s / cfg.sim.cpg.control_dt)
+    t = cfg.sim.cpg.periods(cfg.scenario.duration_s)
     assert rp.com.shape == (4, 1, t, 3) and rp.feet.shape == (4, 1, t, 2, 3)
     assert rp.touch.dtype == bool and rp.touch.any()
 

@@ -148,7 +148,7 @@ def test_population_rollout_on_every_terrain(gp_all_terrains):
     assert r.fitness.shape == (N,) and r.forward.shape == (N, s) and r.fell.shape == (N, s)
     assert np.all(np.isfinite(r.fitness))
     assert np.all(np.isfinite(r.forward)) and np.all(np.isfinite(r.lateral))
-    steps = round(ALL_TERRAINS.duration_s / SimConfig().cpg.control_dt)
+    steps = SimConfig().cpg.periods(ALL_TERRAINS.duration_s)
     assert r.trajectory.com.shape == (N, s, steps, 3)
     assert r.trajectory.touch.shape == (N, s, steps, 2)
     # the seeds stand during the first second of their ramp on every terrain

@@ -143,7 +143,7 @@ def view(ch, terrain: str, duration_s: float, speed: float = 1.0) -> None:
     m = viewer_model(terrain, ch.sim)
     lv = start(m, terrain, ch.sim)
     control = champion_controller(ch)
-    steps = round(duration_s / ch.sim.cpg.control_dt)
+    steps = ch.sim.cpg.periods(duration_s)
     with mujoco.viewer.launch_passive(m, lv.data) as v:
         v.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
         v.cam.trackbodyid = lv.idx.torso_body

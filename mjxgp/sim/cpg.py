@@ -84,6 +84,10 @@ class CPGConfig:
         default=0.05, metadata={"help": "N; a foot touches when its touch sensor exceeds this"}
     )
 
+    def periods(self, duration_s: float) -> int:
+        """Control periods in `duration_s` seconds (a stage's length in controller steps)."""
+        return round(duration_s / self.control_dt)
+
     def __post_init__(self) -> None:
         for name in ("frequency_hz", "control_dt", "accel_range", "gyro_range"):
             v = getattr(self, name)
@@ -117,7 +121,7 @@ class CPGConfig:
     @property
     def ramp_steps(self) -> int:
         """Control periods of the start ramp."""
-        return round(self.ramp_s / self.control_dt)
+        return self.periods(self.ramp_s)
 
 
 def phase_table(cfg: CPGConfig) -> np.ndarray:

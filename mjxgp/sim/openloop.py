@@ -93,7 +93,7 @@ def make_feasibility_check(
     all four do. Jittable; the programs are lowered once."""
     idx = robot_index(build_model(sim))
     leg_range = jnp.asarray(idx.leg_range, jnp.float32)
-    steps = round(scenario.duration_s / sim.cpg.control_dt)
+    steps = sim.cpg.periods(scenario.duration_s)
     sensors = standing_sensors(sim.cpg)
 
     def rhs(lowered: Any, inputs: jax.Array) -> jax.Array:

@@ -194,7 +194,7 @@ def simulate_stage(
         m = perturb_c_model(m, p, nominal(m, idx))
     d = initial_data(m, name, sim.cpg, pose=None if p is None else p.pose)
     cpg, n_sub, torso = sim.cpg, sim.n_substeps(m), idx.torso_body
-    steps = round(scenario.duration_s / cpg.control_dt)
+    steps = cpg.periods(scenario.duration_s)
     leg_range = jnp.asarray(idx.leg_range, jnp.float32)
     start = d.xpos[torso, :2].copy()
     z = initial_z(cpg)

@@ -426,11 +426,6 @@ class Stages:
     c_nan: np.float32
 
 
-def stage_periods(scenario: Scenario, sim: SimConfig) -> int:
-    """Control periods per stage: the evaluation loop's length (fixed when compiled)."""
-    return round(scenario.duration_s / sim.cpg.control_dt)
-
-
 def make_stages(pl: Plant, scenario: Scenario) -> Stages:
     """The Stages of `scenario` for the robot of `pl`."""
     m, cpg = pl.m, pl.sim.cpg
@@ -464,9 +459,11 @@ class Evaluator:
 
     def on(self, scenario: Scenario) -> Evaluator:
         """The evaluator of `scenario`, sharing this one's compiled evaluation."""
-        if scenario.n_stages != self.scenario.n_stages or stage_periods(
-            scenario, self.plant.sim
-        ) != stage_periods(self.scenario, self.plant.sim):
+        periods = self.plant.sim.cpg.periods  # the loop's length, fixed when compiled
+        if (scenario.n_stages, periods(scenario.duration_s)) != (
+            self.scenario.n_stages,
+            periods(self.scenario.duration_s),
+        ):
             raise ValueError(
                 f"Evaluator.on: {scenario.n_stages} stage(s) of {scenario.duration_s:g} s "
                 f"do not fit an evaluator compiled for {self.scenario.n_stages} of "
@@ -610,7 +607,7 @@ def make_evaluator(
     build = robust_evaluator if robust.enabled else nominal_evaluator
     core = build(
         pl,
-        stage_periods(scenario, sim),
+        sim.cpg.periods(scenario.duration_s),
         scenario.n_stages,
         prepare,
         world_sharding(devices),
