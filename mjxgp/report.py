@@ -32,10 +32,22 @@ from mjxgp.sim.reference import ACCURATE
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
 
 
+def stage_frames(active: np.ndarray) -> int:
+    """How many of a stage's control periods a video shows: those of the stage itself, up to
+    and including the period of its fall or early stop. active bool[T] (Replay.active).
+
+    A fallen robot is not simulated further in any meaningful sense: only its soles touch the
+    ground, so after the fall its body sinks through the floor, and the tracking camera with it.
+    """
+    ended = np.flatnonzero(~np.asarray(active, bool))
+    return int(ended[0]) + 1 if ended.size else len(active)
+
+
 def video_jobs(
     sols: Sequence[Solution], normal: Replay, full: Replay, folder: Path, fps: float
 ) -> list[tuple[str, vid.VideoJob]]:
-    """(caption, job) of every video: each solution on each stage, then on the full slope.
+    """(caption, job) of every video: each solution on each stage, then on the full slope,
+    each up to the stage's end (:func:`stage_frames`).
     Files go to ``folder`` as <run>_<controller>_<stage>.mp4 / .gif."""
     out = []
     for i, s in enumerate(sols):
@@ -46,12 +58,17 @@ def video_jobs(
             name = f"{s.label.replace(' ', '_')}_" + (
                 "full_slope" if rp is full else f"s{k}_{terrain}"
             )
-            q = rp.qpos[i, k]
+            n = stage_frames(rp.active[i, k])
+            q = rp.qpos[i, k, :n]
             x = vid.ground_grid(q)
             job = vid.VideoJob(
                 q, x, height_np(x, terrain), fps, folder / f"{name}.mp4", folder / f"{name}.gif"
             )
-            out.append((f"{s.label} on {t} ({terrain})", job))
+            ended = ""
+            if n < rp.active.shape[-1]:
+                how = "falls" if rp.fell[i, k] else "stops early"
+                ended = f"; {how} at {n / fps:.1f} s, where the video ends"
+            out.append((f"{s.label} on {t} ({terrain}{ended})", job))
     return out
 
 
@@ -241,12 +258,14 @@ def seed_comparison_section(run: Run, rr: RunReplay) -> list[str]:
     fwd, lat = checks.improvement_over_seed(
         rp.forward[top, 0], rp.lateral[top, 0], rp.forward[bs, 0], rp.lateral[bs, 0]
     )
+    fell = {i: ", then fell" if rp.fell[i, 0] else "" for i in (top, bs)}
     return [
         "## Best solution vs best seed (flat ground)",
         "",
+        "In the MJX replay above.",
         f"Best solution {rr.solutions[top].label}: forward {rp.forward[top, 0]:+.3f} m, lateral "
-        f"{rp.lateral[top, 0]:+.3f} m. Best seed {rr.solutions[bs].label}: forward "
-        f"{rp.forward[bs, 0]:+.3f} m, lateral {rp.lateral[bs, 0]:+.3f} m.",
+        f"{rp.lateral[top, 0]:+.3f} m{fell[top]}. Best seed {rr.solutions[bs].label}: forward "
+        f"{rp.forward[bs, 0]:+.3f} m, lateral {rp.lateral[bs, 0]:+.3f} m{fell[bs]}.",
         f"Improvement: forward {fwd:+.0f}%, lateral drift {lat:+.0f}% (paper: 360% and 43%).",
         "",
     ]

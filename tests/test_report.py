@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from mjxgp import report
@@ -64,3 +66,28 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
 def test_report_rejects_bad_arguments(smoke_run) -> None:
     assert report.main([str(smoke_run), "bogus=1"]) == 2
     assert report.main([str(smoke_run), "checkpoint=999"]) == 2
+
+
+def test_a_video_ends_where_its_stage_ends(tmp_path) -> None:
+    # a fallen robot sinks through the floor (only its soles touch the ground): not shown
+    active = np.ones(10, bool)
+    assert report.stage_frames(active) == 10
+    active[4:] = False  # fell in period 4
+    assert report.stage_frames(active) == 5
+    assert report.stage_frames(np.zeros(3, bool)) == 1
+
+    T, nq = 10, 3
+    qpos = np.zeros((1, 1, T, nq))
+    qpos[..., 0] = np.linspace(0.0, 0.9, T)
+    fell = SimpleNamespace(
+        scenario=SimpleNamespace(terrains=("flat",)),
+        qpos=qpos,
+        active=active[None, None],
+        fell=np.array([[True]]),
+    )
+    walked = SimpleNamespace(**{**vars(fell), "active": np.ones((1, 1, T), bool)})
+    sol = SimpleNamespace(label="run0 c1")
+    jobs = report.video_jobs([sol], fell, walked, tmp_path, fps=10.0)
+    (cap_fall, job_fall), (cap_full, job_full) = jobs
+    assert job_fall.qpos.shape == (5, nq) and "falls at 0.5 s" in cap_fall
+    assert job_full.qpos.shape == (T, nq) and "falls" not in cap_full
