@@ -43,33 +43,75 @@ def stage_frames(active: np.ndarray) -> int:
     return int(ended[0]) + 1 if ended.size else len(active)
 
 
+def _clip(
+    caption: str,
+    path: Path,
+    terrain: str,
+    qpos: np.ndarray,
+    active: np.ndarray,
+    fell: bool,
+    fps: float,
+) -> tuple[str, vid.VideoJob]:
+    """One stage's (caption, job): qpos f[T, nq] up to the stage's end (:func:`stage_frames`),
+    written to ``path`` .mp4 / .gif."""
+    n = stage_frames(active)
+    q = qpos[:n]
+    x = vid.ground_grid(q)
+    job = vid.VideoJob(
+        q, x, height_np(x, terrain), fps, path.with_suffix(".mp4"), path.with_suffix(".gif")
+    )
+    if n < len(active):
+        how = "falls" if fell else "stops early"
+        caption += f"; {how} at {n / fps:.1f} s, where the video ends"
+    return caption, job
+
+
 def video_jobs(
-    sols: Sequence[Solution], normal: Replay, full: Replay, folder: Path, fps: float
+    sols: Sequence[Solution],
+    normal: Replay,
+    full: Replay,
+    folder: Path,
+    fps: float,
+    accurate: Sequence[tuple[Solution, replay.Reference]] = (),
 ) -> list[tuple[str, vid.VideoJob]]:
-    """(caption, job) of every video: each solution on each stage, then on the full slope,
-    each up to the stage's end (:func:`stage_frames`).
-    Files go to ``folder`` as <run>_<controller>_<stage>.mp4 / .gif."""
+    """(caption, job) of every video: each solution on each stage in MJX, then on the full
+    slope, then each (solution, its MuJoCo C replay at the accurate settings) of ``accurate``
+    on each stage; each up to the stage's end (:func:`stage_frames`).
+    Files go to ``folder`` as <run>_<controller>_<stage>[_c_accurate].mp4 / .gif."""
     out = []
+    terrains = normal.scenario.terrains
     for i, s in enumerate(sols):
-        stages = [(normal, k, t) for k, t in enumerate(normal.scenario.terrains)]
-        stages.append((full, 0, "full slope"))
-        for rp, k, t in stages:
+        stem = s.label.replace(" ", "_")
+        stages = [(normal, k, f"s{k}_{t}", t) for k, t in enumerate(terrains)]
+        stages.append((full, 0, "full_slope", "full slope"))
+        for rp, k, name, where in stages:
             terrain = rp.scenario.terrains[k]
-            name = f"{s.label.replace(' ', '_')}_" + (
-                "full_slope" if rp is full else f"s{k}_{terrain}"
+            out.append(
+                _clip(
+                    f"{s.label} on {where} ({terrain}",
+                    folder / f"{stem}_{name}",
+                    terrain,
+                    rp.qpos[i, k],
+                    rp.active[i, k],
+                    bool(rp.fell[i, k]),
+                    fps,
+                )
             )
-            n = stage_frames(rp.active[i, k])
-            q = rp.qpos[i, k, :n]
-            x = vid.ground_grid(q)
-            job = vid.VideoJob(
-                q, x, height_np(x, terrain), fps, folder / f"{name}.mp4", folder / f"{name}.gif"
+    for s, ref in accurate:
+        stem = s.label.replace(" ", "_")
+        for k, terrain in enumerate(terrains):
+            out.append(
+                _clip(
+                    f"{s.label} on {terrain}, MuJoCo C at the accurate settings (stage {k}",
+                    folder / f"{stem}_s{k}_{terrain}_c_accurate",
+                    terrain,
+                    ref.qpos[k],
+                    ref.active[k],
+                    bool(ref.fell[k]),
+                    fps,
+                )
             )
-            ended = ""
-            if n < rp.active.shape[-1]:
-                how = "falls" if rp.fell[i, k] else "stops early"
-                ended = f"; {how} at {n / fps:.1f} s, where the video ends"
-            out.append((f"{s.label} on {t} ({terrain}{ended})", job))
-    return out
+    return [(caption + ")", job) for caption, job in out]
 
 
 def video_section(jobs: Sequence[tuple[str, vid.VideoJob]], out: Path) -> list[str]:
@@ -81,8 +123,9 @@ def video_section(jobs: Sequence[tuple[str, vid.VideoJob]], out: Path) -> list[s
     except vid.NoBackend as e:
         return [f"Video: skipped ({e})."]
     md = [
-        f"Rendered from the MJX replays' joint positions with MUJOCO_GL={backend}; the camera "
-        "tracks the torso, the terrain is drawn as a heightfield (contact unchanged).",
+        f"Rendered from the replays' joint positions (MJX, and the best in MuJoCo C at the "
+        f"accurate settings) with MUJOCO_GL={backend}; the camera tracks the torso, the terrain "
+        "is drawn as a heightfield (contact unchanged).",
         "",
     ]
     for caption, j in jobs:
@@ -297,14 +340,17 @@ def mjx_plausibility_rows(run: Run, rr: RunReplay) -> list[str]:
     return rows
 
 
-def reference_section(run: Run, rr: RunReplay, out: Path, say: Say) -> tuple[list[str], list[str]]:
+def reference_section(
+    run: Run, rr: RunReplay, out: Path, say: Say
+) -> tuple[list[str], list[str], list[tuple[Solution, replay.Reference]]]:
     """The best of each controller in MuJoCo C, at the run's settings and at the accurate ones
     (:data:`mjxgp.sim.reference.ACCURATE`), against MJX; returns (markdown, the plausibility
-    table's rows of both MuJoCo C replays)."""
+    table's rows of both MuJoCo C replays, each best with its accurate replay)."""
     cfg, rp = run.cfg, rr.replay
     terrains = rp.scenario.terrains
     acc = ACCURATE
     plaus: list[str] = []
+    accurate: list[tuple[Solution, replay.Reference]] = []
     rows = [
         "| solution | stage | MJX fwd / lat (m) | C fwd / lat (m) | C accurate fwd / lat (m) "
         "| MJX - C fwd / lat | MJX - C accurate fwd / lat | same fall (C, C accurate) |",
@@ -318,6 +364,7 @@ def reference_section(run: Run, rr: RunReplay, out: Path, say: Say) -> tuple[lis
         say(f"replaying {label} in MuJoCo C (run's settings, then accurate)")
         ref = replay.replay_reference(programs, rp.scenario, cfg.sim, cfg.gp)
         exact = replay.replay_reference(programs, rp.scenario, acc, cfg.gp)
+        accurate.append((rr.solutions[i], exact))
         plaus += _plausibility_rows(label, terrains, "MuJoCo C", ref.plausibility, None)
         plaus += _plausibility_rows(label, terrains, "MuJoCo C accurate", exact.plausibility, None)
         ag, ag_exact = replay.agreement(rp, i, ref), replay.agreement(rp, i, exact)
@@ -352,7 +399,7 @@ def reference_section(run: Run, rr: RunReplay, out: Path, say: Say) -> tuple[lis
         "![reference](trajectory_reference.png)",
         "",
     ]
-    return md, plaus
+    return md, plaus, accurate
 
 
 def plausibility_section(rows: Sequence[str]) -> list[str]:
@@ -412,8 +459,9 @@ def build_report(
     md += slope_tests_section(run, replay_s, say)
     md += seed_comparison_section(run, rr)
     plaus = mjx_plausibility_rows(run, rr)
+    accurate: list[tuple[Solution, replay.Reference]] = []
     if reference:
-        ref_md, ref_rows = reference_section(run, rr, out, say)
+        ref_md, ref_rows, accurate = reference_section(run, rr, out, say)
         md += ref_md
         plaus += ref_rows
     else:
@@ -422,7 +470,7 @@ def build_report(
     md += ["## Video", ""]
     if video:
         clips = video_jobs(
-            run.solutions, rr.replay, full, out / "video", 1.0 / cfg.sim.cpg.control_dt
+            run.solutions, rr.replay, full, out / "video", 1.0 / cfg.sim.cpg.control_dt, accurate
         )
         say(f"rendering {len(clips)} videos")
         md += video_section(clips, out)

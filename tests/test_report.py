@@ -87,7 +87,11 @@ def test_a_video_ends_where_its_stage_ends(tmp_path) -> None:
     )
     walked = SimpleNamespace(**{**vars(fell), "active": np.ones((1, 1, T), bool)})
     sol = SimpleNamespace(label="run0 c1")
-    jobs = report.video_jobs([sol], fell, walked, tmp_path, fps=10.0)
-    (cap_fall, job_fall), (cap_full, job_full) = jobs
+    # the MuJoCo C replay at the accurate settings (replay.Reference: lists over stages)
+    ref = SimpleNamespace(qpos=(qpos[0, 0],), active=(np.ones(T, bool),), fell=np.array([False]))
+    jobs = report.video_jobs([sol], fell, walked, tmp_path, 10.0, [(sol, ref)])
+    (cap_fall, job_fall), (cap_full, job_full), (cap_c, job_c) = jobs
     assert job_fall.qpos.shape == (5, nq) and "falls at 0.5 s" in cap_fall
     assert job_full.qpos.shape == (T, nq) and "falls" not in cap_full
+    assert job_c.qpos.shape == (T, nq) and "MuJoCo C at the accurate settings" in cap_c
+    assert len({j.mp4 for _, j in jobs}) == 3 and job_c.gif.name == "run0_c1_s0_flat_c_accurate.gif"
