@@ -200,6 +200,20 @@ def before_issue16(tree: dict[str, Any]) -> dict[str, Any]:
     return {**tree, "sim": {**sim, **old}}
 
 
+def before_shared_copies(tree: dict[str, Any]) -> dict[str, Any]:
+    """A stored config tree from before ``gp.copies_share_evaluation`` existed: every copy was
+    simulated and scored on its own, so such a run resumes that way."""
+    g = tree.get("gp")
+    if not isinstance(g, dict) or "copies_share_evaluation" in g:
+        return tree
+    return {**tree, "gp": {**g, "copies_share_evaluation": False}}
+
+
+def stored_meaning(tree: dict[str, Any]) -> dict[str, Any]:
+    """A stored config tree with the defaults of when it was written, where today's differ."""
+    return before_shared_copies(before_issue16(tree))
+
+
 def parse_stored(text: str, where: str) -> TrainConfig:
     """The TrainConfig of a stored ``config.json`` text; ConfigError naming ``where`` (the
     file) if it is empty, not JSON, not a table or holds a bad setting."""
@@ -212,7 +226,7 @@ def parse_stored(text: str, where: str) -> TrainConfig:
         raise ConfigError(f"{where}: not a table of settings (got {type(tree).__name__})")
     tree = {k: v for k, v in tree.items() if k != PHYSICS_RECORD}
     try:
-        return from_dict(before_issue16(tree))
+        return from_dict(stored_meaning(tree))
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
 

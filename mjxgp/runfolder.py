@@ -604,6 +604,7 @@ class Logs:
                     "fall_rate": float(m.fall_rate[r, ci]),
                     "nan_rate": float(m.nan_rate[r, ci]),
                     "mean_program_length": float(m.mean_length[r, ci]),
+                    "copy_rate": float(m.copy_rate[r, ci]),
                     "evaluations_per_s": evals_per_s,
                 }
                 if m.variation is not None:  # gp.VariationStats: what the limits rejected

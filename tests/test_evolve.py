@@ -153,6 +153,61 @@ def test_elite_keeps_its_fitness_and_the_best_never_falls() -> None:
     assert np.any(np.diff(np.stack(falls), axis=0) < 0)
 
 
+def test_first_copies_finds_exact_copies_only() -> None:
+    from mjxgp.gp import ERC, Programs
+
+    base = SEEDS  # Programs[n_seeds, 4, L]
+    ops = np.asarray(base.ops)[[0, 1, 0, 0, 1, 0]]
+    consts = np.asarray(base.consts)[[0, 1, 0, 0, 1, 0]].copy()
+    erc = np.argwhere(ops[0] == ERC)[0]  # one constant that program 0 reads
+    unread = np.argwhere(ops[0] != ERC)[0]
+    consts[3][tuple(unread)] += 1.0  # a leftover nothing reads: still a copy of 0
+    consts[5][tuple(erc)] += 1e-6  # a constant that is read: another program
+    first = evolve.core.first_copies(Programs(jnp.asarray(ops)[None, None], consts[None, None]))
+    np.testing.assert_array_equal(np.asarray(first)[0, 0], [0, 1, 0, 0, 1, 5])
+
+
+def _copies_scored_alike(programs, fitness) -> tuple[int, int]:
+    """(copy pairs, of them with different scores) within each population."""
+    ops, consts, f = (np.asarray(x) for x in (programs.ops, programs.consts, fitness))
+    consts = np.where(ops == evolve.core.ERC, consts, 0.0)
+    pairs = differ = 0
+    for rc in np.ndindex(f.shape[:2]):
+        for i in range(f.shape[2]):
+            for j in range(i):
+                if np.array_equal(ops[rc][i], ops[rc][j]) and np.array_equal(
+                    consts[rc][i], consts[rc][j]
+                ):
+                    pairs += 1
+                    differ += f[rc][i] != f[rc][j]
+    return pairs, differ
+
+
+@pytest.mark.parametrize("share", [True, False])
+def test_copies_share_one_evaluation(share: bool) -> None:
+    cfg = dataclasses.replace(BASE, gp=dataclasses.replace(BASE.gp, copies_share_evaluation=share))
+    state = evolve.jit_init(cfg, KEY, SEEDS)[0]
+    pairs = differ = 0
+    for _ in range(6):
+        prev = state
+        state, m = evolve.jit_step(state, _slot_noisy_evaluator(), cfg)
+        p, d = _copies_scored_alike(prev.programs, state.fitness)  # parents: prev's scores
+        pairs, differ = pairs + p, differ + d
+        first = np.asarray(evolve.core.first_copies(prev.programs))
+        own = np.arange(first.shape[-1])
+        np.testing.assert_allclose(m.copy_rate, np.mean(first != own, -1))
+    assert pairs > 0  # reproduction and fallen-back operators make copies
+    # shared: every copy has its first copy's score; not shared, slot noise splits them
+    assert (differ == 0) if share else (differ > 0)
+
+
+def test_a_config_from_before_shared_copies_resumes_without_them() -> None:
+    tree = C.to_dict(SMOKE)
+    del tree["gp"]["copies_share_evaluation"]
+    assert not C.stored_meaning(tree)["gp"]["copies_share_evaluation"]
+    assert C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).gp.copies_share_evaluation
+
+
 def test_generation_zero_is_redrawn_until_feasible() -> None:
     from mjxgp.sim import Scenario
     from mjxgp.sim.openloop import make_feasibility_check

@@ -141,7 +141,6 @@ def test_old_folder_without_a_record_resumes_with_a_warning(
     [
         "experiments/results/flat_cpu64",
         "experiments/results/flat_h200_issue10/run",
-        "experiments/results/flat_issue10/run",
     ],
 )
 def test_committed_runs_load_with_a_warning(folder: str, capsys) -> None:
@@ -152,6 +151,16 @@ def test_committed_runs_load_with_a_warning(folder: str, capsys) -> None:
     sim = run.cfg.sim
     assert not sim.fixed_arms and sim.sensors_each_substep and sim.ls_iterations == 5
     assert SimConfig().fixed_arms and not SimConfig().sensors_each_substep
+
+
+def test_the_committed_flat_run_loads_on_the_robot_it_evolved_on(capsys) -> None:
+    run = load_run(ROOT / "experiments/results/flat_issue10/run")
+    assert run.solutions and run.generation == run.metrics[-1]["generation"] + 1
+    assert "physics" not in capsys.readouterr().err  # its physics was recorded, and matches
+    sim = run.cfg.sim
+    assert sim.fixed_arms and not sim.sensors_each_substep
+    physics = json.loads((ROOT / "experiments/results/flat_issue10/run/config.json").read_text())
+    assert physics["physics"]["ls_iterations"] == 3  # the model's, as issue 16 set it
 
 
 # in a fresh process, as a report is: one that saved checkpoints before reads differently

@@ -174,7 +174,7 @@ def from_json(tree: dict[str, Any], where: str = "champion") -> Champion:
     try:
         s = tree["settings"]
         settings = {"sim": s["sim"], "gp": s["gp"], "scenario": s["scenario"]}
-        cfg = C.from_dict(C.before_issue16(settings))
+        cfg = C.from_dict(C.stored_meaning(settings))
         controller = int(tree["controller"])
         progs = tree["programs"]
         infix = tuple(progs["infix"])

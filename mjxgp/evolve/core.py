@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxgp import gp
-from mjxgp.gp import PAD, Programs
+from mjxgp.gp import ERC, PAD, Programs
 from mjxgp.sim.randomise import EVAL_STREAM, RobustConfig
 
 
@@ -158,6 +158,8 @@ class Metrics:
         fall_rate: f32[R, C] fraction of (individual, stage) evaluations that fell.
         nan_rate: f32[R, C] fraction of individuals flagged v_nan.
         mean_length: f32[R, C] mean program length (tokens per motor program).
+        copy_rate: f32[R, C] fraction of individuals that are exact copies of an earlier one
+            of their population (:func:`first_copies`).
         variation: :class:`mjxgp.gp.VariationStats` of the step that varied this generation
             into the next, each field f32[R, C] (what the length and depth limits rejected).
     """
@@ -174,6 +176,7 @@ class Metrics:
     fall_rate: jax.Array
     nan_rate: jax.Array
     mean_length: jax.Array
+    copy_rate: jax.Array
     variation: Any = None
 
 
@@ -394,9 +397,13 @@ def _pick(x: jax.Array, idx: jax.Array) -> jax.Array:
     return jax.vmap(jax.vmap(lambda a, i: a[i]))(x, idx)
 
 
-def compute_metrics(programs: Programs, ev: Evaluation, generation: jax.Array) -> Metrics:
-    """Statistics of one evaluated generation; ``ev.fitness`` must already be finite."""
+def compute_metrics(
+    programs: Programs, ev: Evaluation, generation: jax.Array, first: jax.Array
+) -> Metrics:
+    """Statistics of one evaluated generation; ``ev.fitness`` must already be finite.
+    first int32[R, C, P]: :func:`first_copies` of ``programs``."""
     f = ev.fitness
+    own = jnp.arange(f.shape[-1], dtype=first.dtype)
     best_index = jnp.argmax(f, axis=-1).astype(jnp.int32)
     return Metrics(
         generation=generation,
@@ -411,6 +418,7 @@ def compute_metrics(programs: Programs, ev: Evaluation, generation: jax.Array) -
         fall_rate=jnp.mean(ev.fell.astype(jnp.float32), axis=(-2, -1)),
         nan_rate=jnp.mean(ev.invalid.astype(jnp.float32), axis=-1),
         mean_length=jnp.mean(program_lengths(programs).astype(jnp.float32), axis=(-2, -1)),
+        copy_rate=jnp.mean((first != own).astype(jnp.float32), axis=-1),
     )
 
 
@@ -454,6 +462,47 @@ def keep_elite_evaluation(
     return jax.tree.map(keep, ev, parents)
 
 
+def first_copies(programs: Programs) -> jax.Array:
+    """int32[R, C, P]: for each individual of Programs[R, C, P, 4, L], the index of the first
+    individual of its population that is an exact copy of it (itself if none is earlier).
+
+    Exact: the same opcodes, and the same constants where an opcode reads one (ERC; elsewhere
+    consts hold leftovers that nothing reads). Two 32-bit hashes find the candidate in
+    O(P^2) scalar compares; the candidate is then compared token by token, so a hash collision
+    only misses a copy, never merges two programs."""
+    ops = programs.ops
+    consts = jnp.where(ops == ERC, programs.consts, 0.0)
+    tokens = jnp.concatenate(
+        [
+            ops.astype(jnp.uint32).reshape(ops.shape[:3] + (-1,)),
+            jax.lax.bitcast_convert_type(consts, jnp.uint32).reshape(ops.shape[:3] + (-1,)),
+        ],
+        axis=-1,
+    )  # [R, C, P, M]
+    pos = jnp.arange(tokens.shape[-1], dtype=jnp.uint32)
+    mixed = (tokens ^ (tokens >> 15)) * jnp.uint32(0x2C1B3C6D)  # spread the bits of each token
+    h1 = jnp.sum(mixed * (pos * jnp.uint32(2654435761) + jnp.uint32(1)), axis=-1)
+    h2 = jnp.sum((mixed ^ (mixed >> 13)) * (pos * jnp.uint32(40503) + jnp.uint32(7)), axis=-1)
+    same = (h1[..., :, None] == h1[..., None, :]) & (h2[..., :, None] == h2[..., None, :])
+    candidate = jnp.argmax(same, axis=-1).astype(jnp.int32)  # first j with equal hashes; j <= i
+    exact = jnp.all(jnp.take_along_axis(tokens, candidate[..., None], axis=2) == tokens, axis=-1)
+    own = jnp.arange(ops.shape[2], dtype=jnp.int32)
+    return jnp.where(exact, candidate, own)
+
+
+def share_copy_evaluations(ev: Evaluation, first: jax.Array) -> Evaluation:
+    """``ev`` with every individual holding the evaluation of its first copy (``first``
+    int32[R, C, P], :func:`first_copies`), so identical programs have identical scores. Without
+    it the max over copies would select round-off luck: in one flat run an unchanged program
+    re-simulated in another slot rose from 1.59 to 1.77."""
+
+    def take(x: jax.Array) -> jax.Array:
+        idx = first.reshape(first.shape + (1,) * (x.ndim - 3))
+        return jnp.take_along_axis(x, idx, axis=2)
+
+    return jax.tree.map(take, ev)
+
+
 def step(
     state: EvolutionState, evaluate_fn: EvaluateFn, cfg: EvolveConfig
 ) -> tuple[EvolutionState, Metrics]:
@@ -468,7 +517,10 @@ def step(
     )
     ev = dataclasses.replace(ev, fitness=fitness)
     ev = keep_elite_evaluation(ev, state.parents, cfg.gp.elitism, state.generation)
-    metrics = compute_metrics(state.programs, ev, state.generation)
+    first = first_copies(state.programs)
+    if cfg.gp.copies_share_evaluation:  # after the elites: their copies get the kept scores
+        ev = share_copy_evaluations(ev, first)
+    metrics = compute_metrics(state.programs, ev, state.generation, first)
 
     split = jax.vmap(jax.vmap(jax.random.split))(state.keys)  # [R, C, 2, 2]
     var_keys, next_keys = split[:, :, 0], split[:, :, 1]

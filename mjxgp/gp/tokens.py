@@ -154,6 +154,14 @@ class GPConfig:
     elitism: int = dataclasses.field(
         default=1, metadata={"help": "best individuals copied unchanged (the paper does not say)"}
     )
+    copies_share_evaluation: bool = dataclasses.field(
+        default=True,
+        metadata={
+            "help": "an exact copy of an earlier individual of its generation (an elite among "
+            "them) takes that one's evaluation: re-simulated in another batch slot it would "
+            "score differently by float round-off alone"
+        },
+    )
     p_internal: float = dataclasses.field(
         default=0.9, metadata={"help": "crossover point bias to function nodes (Koza's 90/10)"}
     )
