@@ -36,8 +36,8 @@ def stage_frames(active: np.ndarray) -> int:
     """How many of a stage's control periods a video shows: those of the stage itself, up to
     and including the period of its fall or early stop. active bool[T] (Replay.active).
 
-    A fallen robot is not simulated further in any meaningful sense: only its soles touch the
-    ground, so after the fall its body sinks through the floor, and the tracking camera with it.
+    The simulation goes on after a fall, but only the soles touch the ground, so the fallen
+    body sinks through the floor, and the tracking camera with it: nothing worth showing.
     """
     ended = np.flatnonzero(~np.asarray(active, bool))
     return int(ended[0]) + 1 if ended.size else len(active)
