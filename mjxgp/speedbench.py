@@ -147,6 +147,7 @@ def bench_levers(cfg: Any) -> dict[str, Any]:
     settings), medians of `cfg.repeats`; ratios against as_is."""
     from mjxgp.bench import _physics_c
 
+    say = _say("levers")
     steps, threads = cfg.physics_steps, cfg.c_threads or os.cpu_count() or 1
     rows: dict[str, dict[str, Any]] = {}
     lowered, inputs, c_calls = {}, {}, {}
@@ -158,11 +159,11 @@ def bench_levers(cfg: Any) -> dict[str, Any]:
         try:
             rows[name] = {"lever": name, **_sizes(m, d0)}
         except NotImplementedError as e:  # e.g. MJX has no elliptic cone for condim 1
-            print(f"[bench] levers: {name} not run: {e}", flush=True)
+            say(f"{name} not run: {e}")
             names.remove(name)
             continue
         for n in cfg.lever_worlds:
-            print(f"[bench] levers: lowering {name}, {n} worlds", flush=True)
+            say(f"lowering {name}, {n} worlds")
             run, inputs[name, n], done = physics_scan(sim, m, d0, n, steps)
             lowered[name, n] = run.lower(inputs[name, n])
             rows[name]["steps"] = done
@@ -170,17 +171,17 @@ def bench_levers(cfg: Any) -> dict[str, Any]:
             c_calls[name, "c", n] = _physics_c(m, d0, n, steps, threads)
             c_calls[name, "c", n]()  # warm-up (thread pool, caches)
     t0 = time.perf_counter()
-    print(f"[bench] levers: compiling {len(lowered)} executables", flush=True)
+    say(f"compiling {len(lowered)} executables")
     compiled = compile_all(lowered, cfg.compile_threads or os.cpu_count() or 1)
     compile_s = time.perf_counter() - t0
-    print(f"[bench] levers: compiled in {compile_s:.1f} s", flush=True)
+    say(f"compiled in {compile_s:.1f} s")
     calls: dict[tuple[str, str, int], Callable[[], Any]] = {}
     for (name, n), exe in compiled.items():
         calls[name, "mjx", n] = lambda e=exe, x=inputs[name, n]: jax.block_until_ready(e(x).qpos)
         calls[name, "mjx", n]()  # warm-up
     calls.update(c_calls)
     # in turn: a load change falls on every lever alike
-    times = interleaved(calls, cfg.repeats, say=_say("levers"))
+    times = interleaved(calls, cfg.repeats, say=say)
     for (name, sim, n), ts in times.items():
         k = rows[name]["steps"] if sim == "mjx" else steps
         rows[name][f"{sim}_{n}"] = {
@@ -721,19 +722,20 @@ def bench_robust_cost(
     compiled first (on `cfg.compile_threads` threads), called once, then timed in turn in
     each of `cfg.repeats` rounds; medians. The worlds are counted from what each evaluation
     returned. `make` builds the evaluator (make_evaluator's signature; a seam for tests)."""
+    say = _say("robust_cost")
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
     key = jax.random.PRNGKey(cfg.seed)
     lowered, args = {}, {}
     for name, sim in robust_sims(cfg).items():
-        print(f"[bench] robust_cost: lowering {name}", flush=True)
+        say(f"lowering {name}")
         ev = make(sc, sim, gp=cfg.gp)
         args[name] = (programs, key) if sim.robust.enabled else (programs,)
         lowered[name] = jax.jit(ev).lower(*args[name])
     t0 = time.perf_counter()
-    print(f"[bench] robust_cost: compiling {len(lowered)} evaluations", flush=True)
+    say(f"compiling {len(lowered)} evaluations")
     compiled = compile_all(lowered, cfg.compile_threads or os.cpu_count() or 1)
     compile_s = time.perf_counter() - t0
-    print(f"[bench] robust_cost: compiled in {compile_s:.1f} s", flush=True)
+    say(f"compiled in {compile_s:.1f} s")
     rows: dict[str, dict[str, Any]] = {}
     calls = {}
     for name, exe in compiled.items():
@@ -753,13 +755,10 @@ def bench_robust_cost(
             else mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes,
         }
         calls[name] = lambda e=exe, a=args[name]: e(*a).fitness
-        print(  # a call cut off later still leaves this rough figure in the log
-            f"[bench] robust_cost: {name}, {rows[name]['worlds']} worlds, first call "
-            f"{rows[name]['first_call_s']:.3f} s",
-            flush=True,
-        )
+        # a call cut off later still leaves this rough figure in the log
+        say(f"{name}, {rows[name]['worlds']} worlds, first call {rows[name]['first_call_s']:.3f} s")
     # in turn: a load change falls on every k alike
-    times = interleaved(calls, cfg.repeats, say=_say("robust_cost"))
+    times = interleaved(calls, cfg.repeats, say=say)
     steps = round(horizon / build_model(cfg.sim).opt.timestep)
     for name, ts in times.items():
         med = statistics.median(ts)
