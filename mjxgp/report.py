@@ -44,7 +44,8 @@ def stage_frames(active: np.ndarray) -> int:
 
 
 def _clip(
-    caption: str,
+    title: str,
+    note: str,
     path: Path,
     terrain: str,
     qpos: np.ndarray,
@@ -53,7 +54,8 @@ def _clip(
     fps: float,
 ) -> tuple[str, vid.VideoJob]:
     """One stage's (caption, job): qpos f[T, nq] up to the stage's end (:func:`stage_frames`),
-    written to ``path`` .mp4 / .gif."""
+    written to ``path`` .mp4 / .gif; the caption is "title (note)", the note saying where the
+    video ends if the stage ended early."""
     n = stage_frames(active)
     q = qpos[:n]
     x = vid.ground_grid(q)
@@ -62,8 +64,8 @@ def _clip(
     )
     if n < len(active):
         how = "falls" if fell else "stops early"
-        caption += f"; {how} at {n / fps:.1f} s, where the video ends"
-    return caption, job
+        note += f"; {how} at {n / fps:.1f} s, where the video ends"
+    return f"{title} ({note})", job
 
 
 def video_jobs(
@@ -88,7 +90,8 @@ def video_jobs(
             terrain = rp.scenario.terrains[k]
             out.append(
                 _clip(
-                    f"{s.label} on {where} ({terrain}",
+                    f"{s.label} on {where}",
+                    terrain,
                     folder / f"{stem}_{name}",
                     terrain,
                     rp.qpos[i, k],
@@ -102,7 +105,8 @@ def video_jobs(
         for k, terrain in enumerate(terrains):
             out.append(
                 _clip(
-                    f"{s.label} on {terrain}, MuJoCo C at the accurate settings (stage {k}",
+                    f"{s.label} on {terrain}, MuJoCo C at the accurate settings",
+                    f"stage {k}",
                     folder / f"{stem}_s{k}_{terrain}_c_accurate",
                     terrain,
                     ref.qpos[k],
@@ -111,7 +115,7 @@ def video_jobs(
                     fps,
                 )
             )
-    return [(caption + ")", job) for caption, job in out]
+    return out
 
 
 def video_section(jobs: Sequence[tuple[str, vid.VideoJob]], out: Path) -> list[str]:
