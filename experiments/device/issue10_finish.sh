@@ -12,8 +12,8 @@ BUDGET_S=${BUDGET_S:-540}
 OUT=${OUT:-/tmp/issue10_finish}
 mkdir -p "$OUT"
 TRAIN_S=${TRAIN_S:-330}
+source experiments/device/setup.sh --require-wheels  # once: the training script inherits it
 BUDGET_S=$TRAIN_S OUT=$OUT bash experiments/device/flat_issue10.sh
-source experiments/device/setup.sh --require-wheels
 left=$((BUDGET_S - (SECONDS - T0)))
 echo "=== physics (limit ${left}s) at $((SECONDS - T0))s"
 timeout "$left" python3 -m mjxgp.bench parts=[physics] physics_worlds="${WORLDS:-[500,4000]}" \
