@@ -6,6 +6,9 @@
 # BUDGET_S with a checkpoint (exit 75 = resume me), and packs the run folder into
 # $OUT/$NAME.tar.gz. Call again, carrying runs/$NAME and .whl, after unpacking that archive
 # into runs/, until it prints "finished".
+# The compiled evaluation is kept too: $OUT/jaxcache.tar.gz (when under 16 MB) holds .jaxcache;
+# unpack it here and carry .jaxcache as well, and a call on the same card and versions skips
+# the compile (a call on another card misses the cache and compiles, no harm done).
 set -uo pipefail
 : "${NAME:?set NAME to the run folder under runs/}"
 source experiments/device/setup.sh --require-wheels
@@ -20,4 +23,7 @@ fi
 rc=$?
 # One archive: $OUT drops folders nested as deep as the orbax checkpoints.
 tar czf "$OUT/$NAME.tar.gz" -C runs "$NAME"
+if [ -d .jaxcache ] && [ "$(du -sm .jaxcache | cut -f1)" -lt 16 ]; then
+  tar czf "$OUT/jaxcache.tar.gz" .jaxcache
+fi
 case $rc in 0) echo "finished";; 75) echo "budget reached: call again";; *) echo "failed: $rc";; esac
