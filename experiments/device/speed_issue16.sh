@@ -4,8 +4,9 @@
 # MuJoCo C on every core in the same process), throughput and memory per world at 4k/16k/64k,
 # and the GPU fidelity check of the adopted defaults against MuJoCo C at 1 ms. Every part is a
 # `python -m mjxgp.bench` part (mjxgp/speedbench.py); its JSON and log go to $OUT, and a short
-# table of everything is printed last. Parts run in order of importance and are skipped when
-# BUDGET_S would be exceeded. Sizes can be shrunk for a CPU dry run (slow compiles), e.g.
+# table of everything is printed last. Parts run in order of importance (the GPU fidelity check
+# comes after the timings: the levers' CPU fidelity verdicts are in BENCHMARKS.md) and are
+# skipped when BUDGET_S would be exceeded. Sizes can be shrunk for a CPU dry run (slow compiles), e.g.
 #   OUT=/tmp/o SMOKE=1 LEVERS=[cg] LIMIT_SCALE=10 BUDGET_S=3000 bash experiments/device/speed_issue16.sh
 set -uo pipefail
 T0=$SECONDS
@@ -43,13 +44,13 @@ part() {  # part NAME LIMIT_S ESTIMATE_S ARGS...: one bench run, skipped if the 
 
 part levers 200 60 parts=[levers] levers="$LEVERS" lever_worlds="$W2" lever_c_worlds="$CW" \
   physics_steps=$STEPS repeats=$REP
+part profile 90 40 parts=[profile] levers=[default] profile_worlds="$PW" repeats=$REP
+part throughput 90 40 parts=[throughput] levers=[default] throughput_worlds="$TW" \
+  physics_steps=$((STEPS / 2 + 1)) repeats=$REP
 part levers_16k 120 50 parts=[levers] levers="$LEVERS" lever_worlds="$W3" lever_c_worlds=[] \
   physics_steps=$STEPS repeats=$REP
 part fidelity 150 90 parts=[lever_fidelity] levers=[default] population_from=$POPULATION \
   population=$POP prepend_seeds=$SEEDS horizon_s=$H
-part profile 90 40 parts=[profile] levers=[default] profile_worlds="$PW" repeats=$REP
-part throughput 90 40 parts=[throughput] levers=[default] throughput_worlds="$TW" \
-  physics_steps=$((STEPS / 2 + 1)) repeats=$REP
 # XLA options for a latency-bound loop, each its own process (flags are read at start-up);
 # compare with the default row of `levers` above (same machine, same call)
 i=0
