@@ -93,8 +93,7 @@ if [ "$status" = 0 ]; then  # both runs finished
 fi
 # One archive: $OUT drops folders nested as deep as the orbax checkpoints.
 tar czf "$OUT/robust_issue12_$EXP.tar.gz" -C runs "robust_issue12_$EXP"
-# carried next time (with .whl, within the 64 MiB a call takes), it saves the recompiles
-[ -d .jaxcache ] && echo "compilation cache: $(du -sh .jaxcache | cut -f1) in .jaxcache"
+pack_jax_cache  # carried next time as .jaxcache, it saves the recompiles
 
 echo "=== summary (${SECONDS}s)"
 "$PY" - "$DIR" "${NAMES[@]}" <<'PYEOF'

@@ -15,3 +15,11 @@ device_card() {  # the card (or that there is none) and the number of CPU cores
     || echo "no GPU (nvidia-smi not found)"
   echo "cores: $(nproc)"
 }
+
+pack_jax_cache() {  # .jaxcache into $OUT/jaxcache.tar.gz when under 16 MB (carry limit 64 MiB)
+  # Unpacked in the repository root and carried as .jaxcache, it lets the next call on the same
+  # card and versions load the compiled programs; on another card it misses, and XLA compiles.
+  if [ -d .jaxcache ] && [ "$(du -sm .jaxcache | cut -f1)" -lt 16 ]; then
+    tar czf "$OUT/jaxcache.tar.gz" .jaxcache && echo "compile cache: $OUT/jaxcache.tar.gz"
+  fi
+}

@@ -6,9 +6,8 @@
 # BUDGET_S with a checkpoint (exit 75 = resume me), and packs the run folder into
 # $OUT/$NAME.tar.gz. Call again, carrying runs/$NAME and .whl, after unpacking that archive
 # into runs/, until it prints "finished".
-# The compiled evaluation is kept too: $OUT/jaxcache.tar.gz (when under 16 MB) holds .jaxcache;
-# unpack it here and carry .jaxcache as well, and a call on the same card and versions skips
-# the compile (a call on another card misses the cache and compiles, no harm done).
+# The compiled generation is kept too (setup.sh's pack_jax_cache): unpack $OUT/jaxcache.tar.gz
+# here and carry .jaxcache as well, and a call on the same card skips the compile.
 set -uo pipefail
 : "${NAME:?set NAME to the run folder under runs/}"
 source experiments/device/setup.sh --require-wheels
@@ -23,7 +22,5 @@ fi
 rc=$?
 # One archive: $OUT drops folders nested as deep as the orbax checkpoints.
 tar czf "$OUT/$NAME.tar.gz" -C runs "$NAME"
-if [ -d .jaxcache ] && [ "$(du -sm .jaxcache | cut -f1)" -lt 16 ]; then
-  tar czf "$OUT/jaxcache.tar.gz" .jaxcache
-fi
+pack_jax_cache
 case $rc in 0) echo "finished";; 75) echo "budget reached: call again";; *) echo "failed: $rc";; esac
