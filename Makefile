@@ -20,8 +20,12 @@ format:
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
+# two pytest workers, each taking whole test files (--dist loadfile) so that a file's shared
+# compiled evaluators stay in one process; on the 2-core CI box this is 1.4x faster than one
+TEST_WORKERS ?= 2
+
 test: lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 smoke:
 	$(BIN)/python -m mjxgp.train exp=smoke

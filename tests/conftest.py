@@ -5,7 +5,8 @@ JAX's persistent compilation cache is on for the whole session, in a fresh folde
 exit, unless ``JAX_COMPILATION_CACHE_DIR`` is already set (a developer may point it at a
 lasting folder to make reruns fast). The variables are set before JAX is imported and are
 inherited by every subprocess a test starts (``python -m mjxgp.train``, the notebook's
-kernel), so a program that several tests compile alike is compiled once."""
+kernel) and by pytest-xdist's workers (``make test`` runs two), so a program that several
+tests compile alike is compiled once."""
 
 import atexit
 import os
