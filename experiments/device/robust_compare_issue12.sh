@@ -10,7 +10,8 @@
 # call does what is left within BUDGET_S (training stops with a checkpoint, a transfer is
 # started only with TRANSFER_NEED_S left), packs $DIR into $OUT/robust_issue12_$EXP.tar.gz and
 # exits 75 while work is left ("call again"), 0 once the table is complete. To call again,
-# unpack the archive into runs/ and carry runs/robust_issue12_$EXP and .whl. The transfer
+# unpack the archive into runs/ and $OUT/jaxcache.tar.gz here, and carry
+# runs/robust_issue12_$EXP, .jaxcache and .whl. The transfer
 # part needs no GPU (JAX_PLATFORMS=cpu): it can also run on any machine with the run folders.
 # A CPU dry run with tiny sizes (checks the commands, not the results):
 #   OUT=/tmp/o12b SMOKE=1 BUDGET_S=3000 bash experiments/device/robust_compare_issue12.sh
