@@ -21,7 +21,8 @@ format:
 	$(BIN)/ruff format .
 
 # two pytest workers, each taking whole test files (--dist loadfile) so that a file's shared
-# compiled evaluators stay in one process; on the 2-core CI box this is 1.4x faster than one
+# compiled evaluators stay in one process; a second core is kept busy while one compiles
+# (clean clones on the 2-core development box: 421 s against 602 s, BENCHMARKS.md)
 TEST_WORKERS ?= 2
 
 test: lint
