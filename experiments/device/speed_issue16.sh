@@ -8,8 +8,8 @@
 # comes after the timings: the levers' CPU fidelity verdicts are in BENCHMARKS.md) and are
 # skipped when BUDGET_S would be exceeded. PARTS picks a subset (default: all, in this order:
 # levers profile throughput levers_16k fidelity xla_flags), so the work can be split over short
-# calls, which the device pool takes back less often than long ones. Sizes can be shrunk for a
-# CPU dry run (slow compiles), e.g.
+# calls: a call that the device pool takes back returns nothing, and a short one loses less.
+# Sizes can be shrunk for a CPU dry run (slow compiles), e.g.
 #   OUT=/tmp/o SMOKE=1 LEVERS=[cg] LIMIT_SCALE=10 BUDGET_S=3000 bash experiments/device/speed_issue16.sh
 set -uo pipefail
 T0=$SECONDS
@@ -30,11 +30,12 @@ else
 fi
 LEVERS=${LEVERS:-[fixed_arms,cg,ls3,sensors_once,default]}
 PARTS=" ${PARTS:-levers profile throughput levers_16k fidelity xla_flags} "
+wanted() { [[ $PARTS == *" $1 "* ]]; }  # wanted PART: PART is one of PARTS
 POPULATION=experiments/results/flat_h200_issue10/run
 
 part() {  # part NAME LIMIT_S ESTIMATE_S ARGS...: one bench run, skipped if the budget is short
   local name=$1 limit=$2 need=$3; shift 3
-  [[ $PARTS == *" ${name%_[0-9]} "* ]] || return 0  # xla_flags_N is part xla_flags
+  wanted "${name%_[0-9]}" || return 0  # xla_flags_N is part xla_flags
   local left=$((BUDGET_S - (SECONDS - T0)))
   if [ "$left" -lt "$need" ]; then echo "=== $name: skipped (${left}s left)"; return; fi
   limit=$((limit * ${LIMIT_SCALE:-1}))
@@ -61,7 +62,7 @@ part fidelity 150 90 parts=[lever_fidelity] levers=[default] population_from=$PO
 i=0
 for flags in "${XLA_SETS[@]}"; do
   i=$((i + 1))
-  [[ $PARTS == *" xla_flags "* ]] && echo "XLA_FLAGS=$flags"
+  wanted xla_flags && echo "XLA_FLAGS=$flags"
   XLA_FLAGS=$flags part "xla_flags_$i" 50 40 parts=[levers] levers=[default] lever_worlds="$W2" \
     lever_c_worlds=[] physics_steps=$STEPS repeats=$REP
 done
