@@ -8,6 +8,8 @@ Measured in one run, on one machine, with one population:
   by the same controller code; on flat ground the contact planes never need to move, so C
   runs with no Python in its loop;
 - interpreter: the GP interpreter alone; variation: one generation's variation step alone;
+  offspring: that step with its infeasible offspring varied again (training's
+  offspring_redraws), and the share of offspring it makes feasible;
 - transfer (issue 12): the population in MuJoCo C at the reference settings, unperturbed and
   in `transfer.k` held-out perturbed worlds (walk rate, forward distance, lateral drift);
 - robust_cost (issue 12, mjxgp.speedbench): seconds per batched evaluation at each k of
@@ -43,7 +45,7 @@ from mjxgp.gp.bench import interpreter_throughput
 from mjxgp.sim import SCENARIOS, SimConfig, gait, make_evaluator
 from mjxgp.sim.fitness import fitness
 from mjxgp.sim.model import robot_index, robot_spec
-from mjxgp.sim.openloop import open_loop_controls
+from mjxgp.sim.openloop import make_feasibility_check, open_loop_controls
 from mjxgp.sim.physics import build_model, fallen, initial_data
 from mjxgp.sim.randomise import TRANSFER_STREAM, RobustConfig, draw_worlds, nominal
 from mjxgp.sim.reference import ACCURATE, simulate_stage
@@ -56,6 +58,7 @@ PARTS = (
     "c",
     "interpreter",
     "variation",
+    "offspring",
     "breakdown",
     "scaling",
     "fidelity",
@@ -170,6 +173,13 @@ class BenchConfig:
             "with the paper's path (sim.robust off) in the same run"
         },
     )
+    offspring_rounds: tuple[int, ...] = dataclasses.field(
+        default=(0, 1, 4, 16),
+        metadata={
+            "help": "offspring: offspring_redraws values timed (0: the variation step and one "
+            "feasibility check of its offspring)"
+        },
+    )
     prepend_seeds: int = dataclasses.field(
         default=0,
         metadata={"help": "population_from: the first prepend_seeds seed programs too, first"},
@@ -197,6 +207,8 @@ class BenchConfig:
             raise ValueError(f"horizon_s must be >= 0 s (0: the scenario's), got {self.horizon_s}")
         if self.c_threads < 0:
             raise ValueError(f"c_threads must be >= 0 (0: every core), got {self.c_threads}")
+        if not self.offspring_rounds or min(self.offspring_rounds) < 0:
+            raise ValueError(f"offspring_rounds must be >= 0 each, got {self.offspring_rounds}")
         if not self.scaling_populations or min(self.scaling_populations) < 1:
             raise ValueError(
                 f"scaling_populations must be >= 1 each, got {self.scaling_populations}"
@@ -627,6 +639,40 @@ def bench_variation(cfg: BenchConfig, programs: Any) -> dict[str, Any]:
     return t
 
 
+def bench_offspring(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
+    """One generation's variation with its offspring varied again until they pass the
+    feasibility check of a `horizon`-second stage (evolve.feasible_offspring, training's
+    offspring_redraws), at each of `cfg.offspring_rounds`: seconds, and the share of the
+    offspring feasible before and after. Open loop. The fitnesses are random, except that an
+    individual failing the check scores -10 (v_nan, as controller 1 would in training)."""
+    from mjxgp.evolve import feasible_offspring
+
+    sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
+    check = make_feasibility_check(sc, cfg.sim, cfg.gp)
+    passes = jnp.all(jax.jit(check)(programs), axis=-1)
+    fit = jax.random.normal(jax.random.PRNGKey(1), (cfg.population,))
+    fit = jnp.where(passes, fit, -10.0)
+    key, sensors = jax.random.PRNGKey(2), jnp.asarray(False)
+    rows = []
+    for n in cfg.offspring_rounds:
+
+        @jax.jit
+        def step(k: jax.Array, p: Programs, f: jax.Array, n: int = n) -> Any:
+            children = next_generation(k, p, f, cfg.gp, sensors)
+            return feasible_offspring(k, children, p, f, sensors, check, cfg.gp, n)
+
+        t = timed(lambda step=step: step(key, programs, fit), cfg.repeats)
+        stats = jax.tree.map(lambda x: np.asarray(x).item(), step(key, programs, fit)[1])
+        rows.append({"offspring_redraws": n, **t, **dataclasses.asdict(stats)})
+        rows[-1]["parents_feasible"] = float(jnp.mean(passes))
+        print(
+            f"[bench] offspring_redraws={n}: {t['median_s']:.3f} s, feasible "
+            f"{100 * stats.feasible_before:.1f} % -> {100 * stats.feasible:.1f} %",
+            flush=True,
+        )
+    return {"rows": rows}
+
+
 def physics_variants(sim: SimConfig) -> dict[str, mujoco.MjModel]:
     """The robot model as is and without the parts issue 10 added, each at `sim`'s settings:
     no_pairs (no leg-leg contact pairs), no_servo (the earlier servo: joint damping 0.1, no
@@ -788,6 +834,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             )
         elif part == "variation":
             out["variation"] = bench_variation(cfg, programs)
+        elif part == "offspring":
+            out["offspring"] = bench_offspring(cfg, programs, horizon)
         elif part == "breakdown":
             out["breakdown"] = bench_breakdown(cfg, programs, horizon)
         elif part == "scaling":
@@ -841,6 +889,15 @@ def _variation_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
     return [
         f"{'variation':<12} {r['median_s']:>10.4f} {r['compile_s']:>10.1f} "
         f"{r['individuals_per_s']:>22.0f} indiv/s"
+    ]
+
+
+def _offspring_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
+    return [
+        f"{'offspring':<12} {row['median_s']:>10.4f} {row['compile_s']:>10.1f} "
+        f"{'redraws ' + str(row['offspring_redraws']):>11}: feasible "
+        f"{100 * row['feasible_before']:5.1f} % -> {100 * row['feasible']:5.1f} %"
+        for row in r["rows"]
     ]
 
 
@@ -905,6 +962,7 @@ _PART_ROWS: tuple[tuple[str, Callable[[Any, dict[str, Any]], list[str]]], ...] =
     ("c", _c_rows),
     ("interpreter", _interpreter_rows),
     ("variation", _variation_rows),
+    ("offspring", _offspring_rows),
     ("breakdown", _breakdown_rows),
     ("scaling", _scaling_rows),
     ("fidelity", _fidelity_rows),

@@ -115,6 +115,13 @@ class TrainConfig:
     init_pool: int = field(
         default=8, metadata={"help": "candidates drawn per redraw round, times the population"}
     )
+    offspring_redraws: int = field(
+        default=0,
+        metadata={
+            "help": "rounds of varying again each generation's offspring that fail the "
+            "feasibility check of generation 0; 0: none (the paper checks only generation 0)"
+        },
+    )
     seed: int = field(default=0, metadata={"help": "PRNG seed (uint32)"})
     out: str | None = field(
         default=None, metadata={"help": "output folder; none: runs/<exp>/<timestamp>"}
@@ -166,6 +173,7 @@ def evolve_config(cfg: TrainConfig) -> EvolveConfig:
         init_redraws=cfg.init_redraws,
         init_pool=cfg.init_pool,
         robust=cfg.sim.robust,
+        offspring_redraws=cfg.offspring_redraws,
     )
 
 
@@ -329,6 +337,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     )
     need(cfg.init_redraws >= 0, "init_redraws", f"must be >= 0, got {cfg.init_redraws}")
     need(cfg.init_pool >= 1, "init_pool", f"must be >= 1, got {cfg.init_pool}")
+    need(
+        cfg.offspring_redraws >= 0,
+        "offspring_redraws",
+        f"must be >= 0, got {cfg.offspring_redraws}",
+    )
     need(
         gp.elitism <= cfg.population,
         "gp.elitism",

@@ -607,13 +607,16 @@ class Logs:
                     "copy_rate": float(m.copy_rate[r, ci]),
                     "evaluations_per_s": evals_per_s,
                 }
-                if m.variation is not None:  # gp.VariationStats: what the limits rejected
-                    stats.update(
-                        {
-                            f"variation_{f.name}": float(getattr(m.variation, f.name)[r, ci])
-                            for f in dataclasses.fields(m.variation)
-                        }
-                    )
+                # gp.VariationStats: what the limits rejected; evolve.OffspringStats: the
+                # offspring redraws
+                for name, part in (("variation", m.variation), ("offspring", m.offspring)):
+                    if part is not None:
+                        stats.update(
+                            {
+                                f"{name}_{f.name}": float(getattr(part, f.name)[r, ci])
+                                for f in dataclasses.fields(part)
+                            }
+                        )
                 w = self.writers[(r, c)]
                 for k, v in stats.items():
                     w.add_scalar(k, v, g)

@@ -322,9 +322,10 @@ def generations(
     times: list[float] = []
     laps: list[float] = []  # whole generations (step, logs, checkpoint): what budget_s meters
     compile_note = ""
+    step_feasibility = default_feasibility(cfg) if cfg.offspring_redraws else None
     if begun.generation < cfg.generations:
         t0 = time.perf_counter()
-        evolve.compile_step(state, evaluate_fn, ec)
+        evolve.compile_step(state, evaluate_fn, ec, step_feasibility)
         compile_note = f"compile {time.perf_counter() - t0:.1f} s"
     for g in range(begun.generation, cfg.generations):
         spent = time.perf_counter() - started
@@ -336,7 +337,7 @@ def generations(
             )
             break
         t0 = time.perf_counter()
-        state, metrics = evolve.jit_step(state, evaluate_fn, ec)
+        state, metrics = evolve.jit_step(state, evaluate_fn, ec, step_feasibility)
         jax.block_until_ready(state)
         dt_s = time.perf_counter() - t0
         times.append(dt_s)

@@ -61,6 +61,31 @@ def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
     assert np.max(np.abs(c["forward"])) > 0.005  # it moved, so the agreement means something
 
 
+def test_offspring_redraws_on_a_run_population(smoke_run, tmp_path) -> None:
+    run = runfolder.load_config(smoke_run)
+    cfg = bench.BenchConfig(
+        population=8,
+        horizon_s=run.scenario.duration_s,
+        parts=("offspring",),
+        offspring_rounds=(0, 3),
+        population_from=str(smoke_run),
+        sim=run.sim,
+        gp=run.gp,
+        repeats=1,
+        out=str(tmp_path / "b.json"),
+    )
+    res = bench.run(cfg)
+    none, three = res["offspring"]["rows"]
+    assert none["offspring_redraws"] == 0 and none["rounds"] == 0 and none["redrawn"] == 0
+    assert none["feasible"] == none["feasible_before"]
+    # the same first draw; the redraws only add feasible offspring
+    assert three["feasible_before"] == none["feasible_before"] <= three["feasible"] <= 1
+    assert 0 <= three["rounds"] <= 3 and three["redrawn"] >= 0
+    assert three["feasible"] == 1 or three["rounds"] == 3  # it stops only when done or out
+    lines = [line for line in bench.table(res).splitlines() if line.startswith("offspring")]
+    assert len(lines) == 2 and "redraws 3" in lines[1]
+
+
 def test_physics_variants_remove_what_issue_10_added() -> None:
     v = bench.physics_variants(SimConfig())
     assert list(v) == ["as_is", "no_pairs", "no_servo", "before"]

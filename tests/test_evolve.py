@@ -226,3 +226,51 @@ def test_generation_zero_is_redrawn_until_feasible() -> None:
     again, _ = evolve.jit_init(ec, KEY, SEEDS, check)
     np.testing.assert_array_equal(again.programs.ops, state.programs.ops)
     np.testing.assert_array_equal(state.programs.ops[0, 0, :n_seeds], SEEDS.ops)
+
+
+def test_offspring_that_fail_the_check_are_varied_again() -> None:
+    from mjxgp import train
+
+    cfg = dataclasses.replace(SMOKE, offspring_redraws=4)
+    check = train.default_feasibility(cfg)  # the one train.generations passes (cached)
+    paper, redraw = BASE, C.evolve_config(cfg)
+    state = evolve.jit_init(paper, KEY, SEEDS)[0]
+    fake = fake_evaluator(BASE.n_stages)
+    plain, m_plain = evolve.jit_step(state, fake, paper)
+    new, m = evolve.jit_step(state, fake, redraw, check)
+    assert m_plain.offspring is None  # the paper's step: offspring are not checked
+
+    def passes(programs):  # bool[R, C, P]
+        return np.asarray(jax.vmap(jax.vmap(check))(programs)).all(-1)
+
+    varied = np.arange(BASE.population) >= BASE.gp.elitism
+    ok_first, ok = passes(plain.programs)[..., varied], passes(new.programs)[..., varied]
+    stats = jax.tree.map(np.asarray, m.offspring)
+    # the first draw is the paper's step's; the redraws only replace failing offspring
+    np.testing.assert_allclose(stats.feasible_before, ok_first.mean(-1), rtol=1e-6)
+    np.testing.assert_allclose(stats.feasible, ok.mean(-1), rtol=1e-6)
+    assert np.any(~ok_first), "no offspring failed the check: the test shows nothing"
+    assert np.all(ok.sum(-1) > ok_first.sum(-1)) and np.all(stats.redrawn > 0)
+    changed = np.any(new.programs.ops != plain.programs.ops, axis=(-2, -1))  # [R, C, P]
+    assert not np.any(changed[..., ~varied])  # the elites are kept
+    assert not np.any(changed[..., varied] & ok_first)  # so is every passing offspring
+    np.testing.assert_array_equal(changed.sum(-1), stats.redrawn)
+    assert np.all((1 <= stats.rounds) & (stats.rounds <= cfg.offspring_redraws))
+    # only the offspring differ: same evaluation, metrics, keys
+    np.testing.assert_array_equal(np.asarray(new.keys), np.asarray(plain.keys))
+    np.testing.assert_array_equal(np.asarray(m.best), np.asarray(m_plain.best))
+    again, _ = evolve.jit_step(state, fake, redraw, check)  # deterministic per key
+    np.testing.assert_array_equal(again.programs.ops, new.programs.ops)
+    with pytest.raises(ValueError, match="feasibility check"):
+        evolve.step(state, fake, redraw)
+
+    def infeasible_first(programs):  # the failing individuals score best, so the elite fails
+        r = fake(programs)
+        fails = ~jnp.all(check(programs), axis=-1)
+        return dataclasses.replace(r, fitness=r.fitness + 100.0 * fails)
+
+    kept, _ = evolve.jit_step(state, infeasible_first, redraw, check)
+    elites = np.asarray(kept.programs.ops[..., : BASE.gp.elitism, :, :])
+    assert not passes(kept.programs)[..., : BASE.gp.elitism].any()  # kept as they are
+    plain_elites, _ = evolve.jit_step(state, infeasible_first, paper)
+    np.testing.assert_array_equal(elites, plain_elites.programs.ops[..., : BASE.gp.elitism, :, :])

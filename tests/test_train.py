@@ -175,6 +175,7 @@ def test_corrupt_last_checkpoint_falls_back(full_run: Path, tmp_path: Path, caps
         (["scenario.terrains=[moon]"], "scenario.terrains"),
         (["scenario.duration_s=-2"], "scenario.duration_s"),
         (["runs=x"], "runs"),
+        (["offspring_redraws=-1"], "offspring_redraws"),
     ],
 )
 def test_bad_overrides_fail_fast(tmp_path: Path, capsys, args, named) -> None:
@@ -182,6 +183,18 @@ def test_bad_overrides_fail_fast(tmp_path: Path, capsys, args, named) -> None:
     assert train.main([*SMOKE, f"out={out}", *args], make_evaluate=_no_work) == 2
     assert named in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_offspring_redraws_are_logged(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert _main(f"out={out}", "generations=2", "offspring_redraws=3") == 0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 * 2 * 2
+    for row in rows:
+        assert 0 <= row["offspring_feasible_before"] <= row["offspring_feasible"] <= 1
+        assert 0 <= row["offspring_rounds"] <= 3 and row["offspring_redrawn"] >= 0
+    assert any(row["offspring_redrawn"] > 0 for row in rows)
+    assert runfolder.load_config(out).offspring_redraws == 3
 
 
 def test_unknown_exp_fails_fast(tmp_path: Path, capsys) -> None:

@@ -46,6 +46,9 @@ class EvolveConfig:
         init_redraws: rounds of redrawing infeasible generation-0 programs (0: no check).
         init_pool: candidates drawn per redraw round, times P.
         robust: ``sim.robust``, whose worlds' keys the step derives (:func:`evaluation_keys`).
+        offspring_redraws: rounds of varying again the offspring that fail the feasibility
+            check (:func:`feasible_offspring`); 0: none, as in the paper, which checks only
+            generation 0.
     """
 
     gp: gp.GPConfig
@@ -57,6 +60,7 @@ class EvolveConfig:
     init_redraws: int
     init_pool: int
     robust: RobustConfig
+    offspring_redraws: int = 0
 
 
 # Leaf-less pytree: the config passes through jit and vmap as static structure.
@@ -161,7 +165,10 @@ class Metrics:
         copy_rate: f32[R, C] fraction of individuals that are exact copies of an earlier one
             of their population (:func:`first_copies`).
         variation: :class:`mjxgp.gp.VariationStats` of the step that varied this generation
-            into the next, each field f32[R, C] (what the length and depth limits rejected).
+            into the next, each field f32[R, C] (what the length and depth limits rejected;
+            of the first draw when offspring are redrawn).
+        offspring: :class:`OffspringStats` of that step when ``offspring_redraws`` > 0, else
+            None.
     """
 
     generation: jax.Array
@@ -178,6 +185,7 @@ class Metrics:
     mean_length: jax.Array
     copy_rate: jax.Array
     variation: Any = None
+    offspring: Any = None
 
 
 @jax.tree_util.register_dataclass
@@ -251,6 +259,76 @@ def feasible_population(
     pop, ok, redrawn, r = jax.lax.while_loop(cond, body, init)
     after = jnp.mean(jnp.all(ok, -1)[n_seeds:].astype(jnp.float32))
     return pop, InitStats(before, after, redrawn, r)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class OffspringStats:
+    """How one generation's offspring were made feasible (:func:`feasible_offspring`; the
+    elites are kept as they are).
+
+    Attributes:
+        feasible_before: f32[R, C] share of the varied offspring that passed the check as
+            first varied.
+        feasible: f32[R, C] share that passes after the redraws.
+        redrawn: int32[R, C] offspring replaced by a passing redraw.
+        rounds: int32[R, C] redraw rounds used.
+    """
+
+    feasible_before: jax.Array
+    feasible: jax.Array
+    redrawn: jax.Array
+    rounds: jax.Array
+
+
+def feasible_offspring(
+    key: jax.Array,
+    children: Programs,
+    parents: Programs,
+    fitness: jax.Array,
+    sensors: jax.Array,
+    feasible_fn: FeasibleFn,
+    gp_cfg: gp.GPConfig,
+    rounds: int,
+) -> tuple[Programs, OffspringStats]:
+    """Vary again each offspring that fails the feasibility check, up to ``rounds`` times.
+
+    Round r draws a whole candidate generation from the same parents and fitnesses with the
+    key ``fold_in(key, r + 1)`` (selection, crossover and mutation all drawn anew), and every
+    failing offspring that is not an elite takes its own slot's candidate if that one passes.
+    For controller 1 the check is exact (a failing individual would score v_nan), so this
+    spends no evaluation on a known failure. Deterministic per key; children and parents are
+    Programs[P, 4, L], fitness f32[P].
+    """
+    n = children.ops.shape[0]
+    varied = jnp.arange(n) >= min(gp_cfg.elitism, n)
+
+    def passes(p: Programs) -> jax.Array:
+        return jnp.all(feasible_fn(p), axis=-1)
+
+    def share(ok: jax.Array) -> jax.Array:
+        return (jnp.sum(ok & varied) / jnp.maximum(jnp.sum(varied), 1)).astype(jnp.float32)
+
+    ok = passes(children)
+    before = share(ok)
+
+    def cond(c):
+        _, ok, _, r = c
+        return (r < rounds) & jnp.any(varied & ~ok)
+
+    def body(c):
+        children, ok, redrawn, r = c
+        k = jax.random.fold_in(key, r + 1)
+        cand, _ = gp.next_generation_with_stats(k, parents, fitness, gp_cfg, sensors)
+        take = varied & ~ok & passes(cand)
+        children = jax.tree.map(
+            lambda c, o: jnp.where(take.reshape((n,) + (1,) * (o.ndim - 1)), c, o), cand, children
+        )
+        return children, ok | take, redrawn + jnp.sum(take), r + 1
+
+    init = (children, ok, jnp.int32(0), jnp.int32(0))
+    children, ok, redrawn, r = jax.lax.while_loop(cond, body, init)
+    return children, OffspringStats(before, share(ok), redrawn, r)
 
 
 def sensors_mask(cfg: EvolveConfig) -> jax.Array:
@@ -504,13 +582,20 @@ def share_copy_evaluations(ev: Evaluation, first: jax.Array) -> Evaluation:
 
 
 def step(
-    state: EvolutionState, evaluate_fn: EvaluateFn, cfg: EvolveConfig
+    state: EvolutionState,
+    evaluate_fn: EvaluateFn,
+    cfg: EvolveConfig,
+    feasible_fn: FeasibleFn | None = None,
 ) -> tuple[EvolutionState, Metrics]:
     """Evaluate population ``g`` once, measure it, and vary it into population ``g + 1``.
 
-    Pure: the same state gives the same result. Jit it with ``evaluate_fn`` and ``cfg`` static
-    (see :func:`jit_step`).
+    With ``cfg.offspring_redraws`` > 0 the offspring that fail ``feasible_fn`` are varied again
+    (:func:`feasible_offspring`). Pure: the same state gives the same result. Jit it with
+    ``evaluate_fn``, ``cfg`` and ``feasible_fn`` static (see :func:`jit_step`).
     """
+    redraw = cfg.offspring_redraws > 0
+    if redraw and feasible_fn is None:
+        raise ValueError("offspring_redraws > 0 needs a feasibility check (feasible_fn)")
     ev = evaluate(state.programs, evaluate_fn, evaluation_keys(state, cfg))
     fitness = jnp.nan_to_num(
         ev.fitness, nan=FITNESS_FLOOR, posinf=FITNESS_FLOOR, neginf=FITNESS_FLOOR
@@ -526,11 +611,17 @@ def step(
     var_keys, next_keys = split[:, :, 0], split[:, :, 1]
 
     def vary(k: jax.Array, p: Programs, f: jax.Array, sensors: jax.Array):
-        return gp.next_generation_with_stats(k, p, f, cfg.gp, sensors)
+        children, variation = gp.next_generation_with_stats(k, p, f, cfg.gp, sensors)
+        if not redraw:
+            return children, variation, None
+        children, offspring = feasible_offspring(
+            k, children, p, f, sensors, feasible_fn, cfg.gp, cfg.offspring_redraws
+        )
+        return children, variation, offspring
 
     # selection and the next elites see the kept scores (ev.fitness), not the fresh ones: with
     # those, the next elite could be another individual than the one whose score slot 0 keeps
-    children, variation = _map_rc(
+    children, variation, offspring = _map_rc(
         vary,
         var_keys,
         state.programs,
@@ -545,11 +636,11 @@ def step(
         parents=ev,
         champion=_update_champion(state.champion, metrics),
     )
-    return new, dataclasses.replace(metrics, variation=variation)
+    return new, dataclasses.replace(metrics, variation=variation, offspring=offspring)
 
 
 _init_jit = jax.jit(init_state, static_argnums=(0, 3))
-_step_jit = jax.jit(step, static_argnums=(1, 2))
+_step_jit = jax.jit(step, static_argnums=(1, 2, 3))
 
 
 def jit_init(
@@ -563,16 +654,24 @@ def jit_init(
 
 
 def jit_step(
-    state: EvolutionState, evaluate_fn: EvaluateFn, cfg: EvolveConfig
+    state: EvolutionState,
+    evaluate_fn: EvaluateFn,
+    cfg: EvolveConfig,
+    feasible_fn: FeasibleFn | None = None,
 ) -> tuple[EvolutionState, Metrics]:
     """Compiled :func:`step`, shared by every command with the same ``cfg``."""
-    return _step_jit(state, evaluate_fn, cfg)
+    return _step_jit(state, evaluate_fn, cfg, feasible_fn)
 
 
-def compile_step(state: EvolutionState, evaluate_fn: EvaluateFn, cfg: EvolveConfig) -> None:
+def compile_step(
+    state: EvolutionState,
+    evaluate_fn: EvaluateFn,
+    cfg: EvolveConfig,
+    feasible_fn: FeasibleFn | None = None,
+) -> None:
     """Compile :func:`jit_step` for ``state``'s shapes ahead of the first call (so the caller can
     time compilation apart from the first generation); later calls reuse it."""
-    _step_jit.lower(state, evaluate_fn, cfg).compile()
+    _step_jit.lower(state, evaluate_fn, cfg, feasible_fn).compile()
 
 
 def initial_key(seed: int) -> jax.Array:
