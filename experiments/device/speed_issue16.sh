@@ -6,9 +6,10 @@
 # `python -m mjxgp.bench` part (mjxgp/speedbench.py); its JSON and log go to $OUT, and a short
 # table of everything is printed last. Parts run in order of importance (the GPU fidelity check
 # comes after the timings: the levers' CPU fidelity verdicts are in BENCHMARKS.md) and are
-# skipped when BUDGET_S would be exceeded. PARTS picks a subset (default: all, in this order:
-# levers profile throughput levers_16k fidelity xla_flags), so the work can be split over short
-# calls: a call that the device pool takes back returns nothing, and a short one loses less.
+# skipped when BUDGET_S would be exceeded. PARTS picks a subset (default, in this order: levers
+# profile throughput levers_16k fidelity xla_flags), so the work can be split over short calls:
+# a call that the device pool takes back returns nothing, and a short one loses less. One more
+# part is run only when named: offspring, the cost of training's offspring_redraws.
 # Sizes can be shrunk for a CPU dry run (slow compiles), e.g.
 #   OUT=/tmp/o SMOKE=1 LEVERS=[cg] LIMIT_SCALE=10 BUDGET_S=3000 bash experiments/device/speed_issue16.sh
 set -uo pipefail
@@ -20,11 +21,11 @@ source experiments/device/setup.sh
 PY=${PY:-python3}
 device_card
 if [ "${SMOKE:-0}" = 1 ]; then  # tiny sizes: checks the commands, not the speed
-  W2=[2]; W3=[3]; CW=[2]; TW=[2]; PW=[2]; STEPS=3; POP=2; SEEDS=1; H=0.2; REP=1
+  W2=[2]; W3=[3]; CW=[2]; TW=[2]; PW=[2]; STEPS=3; POP=2; SEEDS=1; H=0.2; REP=1; OFF_POP=8
   XLA_SETS=()
 else
   W2=[500,4000]; W3=[16000]; CW=[500,4000]; TW=[4096,16384,65536]; PW=[500,8000]; STEPS=100
-  POP=${FID_POP:-54}; SEEDS=10; H=30; REP=3
+  POP=${FID_POP:-54}; SEEDS=10; H=30; REP=3; OFF_POP=500
   XLA_SETS=(--xla_gpu_enable_command_buffer=
     --xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL)
 fi
@@ -67,16 +68,23 @@ for flags in "${XLA_SETS[@]}"; do
     lever_c_worlds=[] physics_steps=$STEPS repeats=$REP
 done
 
+# not issue 16's, and not in the default PARTS: the GPU cost of one offspring_redraws round
+# (BENCHMARKS.md, "Feasible offspring"), on the flat run's generation 69
+part offspring 150 90 parts=[variation,offspring] offspring_rounds=[0,1,4] \
+  population_from=experiments/results/flat_issue10/run population=$OFF_POP horizon_s=$H \
+  repeats=$REP
+
 echo "=== summary (${SECONDS}s)"
 "$PY" - "$OUT" <<'PYEOF'
 import json, sys
 from pathlib import Path
-from mjxgp import speedbench
+from mjxgp import bench, speedbench
 for f in sorted(Path(sys.argv[1]).glob("*.json")):
     res = json.loads(f.read_text())
     m = res["machine"]
     flags = m.get("xla_flags", "")
     print(f"--- {f.stem}: {m['jax_device']}, {m['cpu']} ({m['cores']} cores), JAX {m['jax']}"
           + (f", XLA_FLAGS={flags}" if flags else ""))
-    print("\n".join(speedbench.tables(res)))
+    # issue 16's tables; the whole bench table for a part of another issue
+    print("\n".join(speedbench.tables(res) or bench.table(res).splitlines()))
 PYEOF
