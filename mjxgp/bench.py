@@ -653,6 +653,7 @@ def bench_offspring(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str
     fit = jax.random.normal(jax.random.PRNGKey(1), (cfg.population,))
     fit = jnp.where(passes, fit, -10.0)
     key, sensors = jax.random.PRNGKey(2), jnp.asarray(False)
+    parents_feasible = float(jnp.mean(passes))
     rows = []
     for n in cfg.offspring_rounds:
 
@@ -663,8 +664,14 @@ def bench_offspring(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str
 
         t = timed(lambda step=step: step(key, programs, fit), cfg.repeats)
         stats = jax.tree.map(lambda x: np.asarray(x).item(), step(key, programs, fit)[1])
-        rows.append({"offspring_redraws": n, **t, **dataclasses.asdict(stats)})
-        rows[-1]["parents_feasible"] = float(jnp.mean(passes))
+        rows.append(
+            {
+                "offspring_redraws": n,
+                **t,
+                **dataclasses.asdict(stats),
+                "parents_feasible": parents_feasible,
+            }
+        )
         print(
             f"[bench] offspring_redraws={n}: {t['median_s']:.3f} s, feasible "
             f"{100 * stats.feasible_before:.1f} % -> {100 * stats.feasible:.1f} %",

@@ -319,7 +319,7 @@ def feasible_offspring(
     def body(c):
         children, ok, redrawn, r = c
         k = jax.random.fold_in(key, r + 1)
-        cand, _ = gp.next_generation_with_stats(k, parents, fitness, gp_cfg, sensors)
+        cand = gp.next_generation(k, parents, fitness, gp_cfg, sensors)
         take = varied & ~ok & passes(cand)
         children = jax.tree.map(
             lambda c, o: jnp.where(take.reshape((n,) + (1,) * (o.ndim - 1)), c, o), cand, children
