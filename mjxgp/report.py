@@ -31,6 +31,8 @@ from mjxgp.sim import SCENARIOS, Scenario
 from mjxgp.sim.reference import ACCURATE
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
 
+Say = Callable[[str], None]
+
 
 def stage_frames(active: np.ndarray) -> int:
     """How many of a stage's control periods a video shows: those of the stage itself, up to
@@ -118,12 +120,15 @@ def video_jobs(
     return out
 
 
-def video_section(jobs: Sequence[tuple[str, vid.VideoJob]], out: Path) -> list[str]:
-    """Render the videos; the markdown that embeds their GIFs (or says why there are none)."""
+def video_section(
+    jobs: Sequence[tuple[str, vid.VideoJob]], out: Path, say: Say | None = None
+) -> list[str]:
+    """Render the videos (a progress line each to ``say``); the markdown that embeds their
+    GIFs (or says why there are none)."""
     if not jobs:
         return ["No videos: nothing to replay."]
     try:
-        backend = vid.render_videos([j for _, j in jobs])
+        backend = vid.render_videos([j for _, j in jobs], progress=say)
     except vid.NoBackend as e:
         return [f"Video: skipped ({e})."]
     md = [
@@ -136,9 +141,6 @@ def video_section(jobs: Sequence[tuple[str, vid.VideoJob]], out: Path) -> list[s
         gif, mp4 = (p.relative_to(out).as_posix() for p in (j.gif, j.mp4))
         md += [f"{caption}: [MP4]({mp4})", "", f"![{caption}]({gif})", ""]
     return md
-
-
-Say = Callable[[str], None]
 
 
 def header_section(run: Run, folder: Path, scenario: Scenario) -> list[str]:
@@ -477,7 +479,7 @@ def build_report(
             run.solutions, rr.replay, full, out / "video", 1.0 / cfg.sim.cpg.control_dt, accurate
         )
         say(f"rendering {len(clips)} videos")
-        md += video_section(clips, out)
+        md += video_section(clips, out, say)
     else:
         md.append("Skipped (video=false).")
     md += ["", f"Report built in {time.perf_counter() - t0:.0f} s."]

@@ -43,7 +43,9 @@ def test_renders_a_few_frames(tmp_path) -> None:
     qpos[-1, 0] = np.nan  # a non-finite state ends the video
     x = video.ground_grid(qpos)
     job = video.VideoJob(qpos, x, height_np(x, "up"), 50.0, tmp_path / "a.mp4", tmp_path / "a.gif")
-    assert video.render_videos([job]) == backend
+    lines: list[str] = []
+    assert video.render_videos([job], progress=lines.append) == backend
+    assert lines == ["video 1/1: a.mp4, 5 frames"]  # one line per video, as it is written
     assert job.mp4.read_bytes()[4:8] == b"ftyp"
     from PIL import Image
 

@@ -24,7 +24,7 @@ import os
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import mujoco
@@ -283,18 +283,25 @@ def _current_backend() -> str | None:
     return b if b in BACKENDS else None
 
 
-def render_videos(jobs: Sequence[VideoJob], backend: str | None = None) -> str:
+def render_videos(
+    jobs: Sequence[VideoJob],
+    backend: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> str:
     """Write every job's MP4 (and GIF); returns the backend used. Raises NoBackend.
 
     ``backend`` None: :func:`find_backend`. Renders in this process if its MuJoCo already uses
-    that backend, else in one child process for all jobs (MuJoCo reads MUJOCO_GL once)."""
+    that backend, else in one child process for all jobs (MuJoCo reads MUJOCO_GL once).
+    ``progress`` gets one line per video as it is written (a video of a 40 s stage takes about
+    a minute on a CPU)."""
+    say = progress or (lambda _: None)
     if backend is None:
         backend, note = find_backend()
         if backend is None:
             raise NoBackend(note)
     if _current_backend() == backend:
-        for job in jobs:
-            _write(job)
+        for i, job in enumerate(jobs):
+            say(_done_line(i, len(jobs), job, _write(job)))
         return backend
     with tempfile.TemporaryDirectory(prefix="mjxgp-video-") as tmp:
         arrays, meta = {}, []
@@ -307,20 +314,32 @@ def render_videos(jobs: Sequence[VideoJob], backend: str | None = None) -> str:
             meta.append({"fps": job.fps, "mp4": str(job.mp4), "gif": job.gif and str(job.gif)})
         np.savez(Path(tmp) / "jobs.npz", **arrays)
         (Path(tmp) / "jobs.json").write_text(json.dumps(meta))
-        p = subprocess.run(
-            [sys.executable, "-m", "mjxgp.analysis.video", tmp],
-            env=_env(backend),
-            capture_output=True,
-            text=True,
-        )
-        if p.returncode != 0:
-            tail = "\n".join(p.stderr.strip().splitlines()[-5:])
-            raise RuntimeError(f"rendering with MUJOCO_GL={backend} failed:\n{tail}")
+        # stderr to a file, so that a chatty child cannot block on a full pipe while its
+        # progress lines are read
+        with open(Path(tmp) / "stderr.txt", "w+") as err:
+            with subprocess.Popen(
+                [sys.executable, "-m", "mjxgp.analysis.video", tmp],
+                env=_env(backend),
+                stdout=subprocess.PIPE,
+                stderr=err,
+                text=True,
+            ) as p:
+                for line in p.stdout:
+                    say(line.rstrip())
+            err.seek(0)
+            if p.returncode != 0:
+                tail = "\n".join(err.read().strip().splitlines()[-5:])
+                raise RuntimeError(f"rendering with MUJOCO_GL={backend} failed:\n{tail}")
     return backend
 
 
+def _done_line(i: int, n: int, job: VideoJob, frames: int) -> str:
+    return f"video {i + 1}/{n}: {Path(job.mp4).name}, {frames} frames"
+
+
 def _child(folder: str) -> int:
-    """Entry point of the rendering child: the jobs saved by render_videos in ``folder``."""
+    """Entry point of the rendering child: the jobs saved by render_videos in ``folder``;
+    one progress line per video on stdout."""
     meta = json.loads((Path(folder) / "jobs.json").read_text())
     arrays = np.load(Path(folder) / "jobs.npz")
     for i, j in enumerate(meta):
@@ -332,7 +351,7 @@ def _child(folder: str) -> int:
             Path(j["mp4"]),
             Path(j["gif"]) if j["gif"] else None,
         )
-        print(f"{job.mp4}: {_write(job)} frames", flush=True)
+        print(_done_line(i, len(meta), job, _write(job)), flush=True)
     return 0
 
 
