@@ -12,15 +12,19 @@ import numpy as np
 from mjxgp.analysis.replay import Replay
 from mjxgp.analysis.runs import Solution
 from mjxgp.sim import Scenario
-from mjxgp.sim.terrain import SLOPE_LENGTH, SLOPE_START_X
+from mjxgp.sim.terrain import slope_end_x
 
 # The full sine (down then up) ends 2 L after the slope's start: "walked the whole path" means
 # the torso got past it without falling.
-FULL_SINE_END_M = SLOPE_START_X + 2 * SLOPE_LENGTH
+FULL_SINE_END_M = slope_end_x("sine")
+SLOPE_END_M = slope_end_x("up")  # the end of one slope (up, down and the lower ones)
 
 COMPLETE_RULE = (
-    "a stage is *complete* when the robot did not fall, no v_nan was flagged, and it either "
-    "reached max_forward_m (scenarios that have one) or stayed up for the whole stage"
+    "a stage is *complete* when the robot did not fall, no v_nan was flagged, it reached "
+    "max_forward_m (scenarios that have one) and, on a slope, its torso got past the slope's "
+    f"end (forward >= {SLOPE_END_M:.2f} m: slope start + slope length; standing still on the "
+    "slope's foot is not completing it); on flat ground it is enough to stay up for the whole "
+    "stage"
 )
 FULL_PATH_RULE = (
     f"*walks the whole path*: no fall, no v_nan and forward >= {FULL_SINE_END_M:.2f} m "
@@ -32,11 +36,21 @@ CONVERSE = {"up": "down", "down": "up"}
 
 
 def completed(rp: Replay) -> np.ndarray:
-    """bool[N, S]: each stage complete by :data:`COMPLETE_RULE`."""
-    ok = ~rp.fell & ~rp.invalid[:, None]
-    if rp.scenario.max_forward_m is not None:
-        ok &= rp.forward >= rp.scenario.max_forward_m - 1e-6
-    return ok
+    """bool[N, S]: each stage of the replay complete by :data:`COMPLETE_RULE`."""
+    return stages_complete(rp.scenario, rp.forward, rp.fell, rp.invalid)
+
+
+def stages_complete(
+    scenario: Scenario, forward: np.ndarray, fell: np.ndarray, invalid: np.ndarray
+) -> np.ndarray:
+    """bool[N, S] by :data:`COMPLETE_RULE`: forward f[N, S] (m), fell bool[N, S], invalid
+    bool[N]."""
+    ok = ~fell & ~invalid[:, None]
+    if scenario.max_forward_m is not None:
+        ok = ok & (forward >= scenario.max_forward_m - 1e-6)
+    ends = [slope_end_x(t) for t in scenario.terrains]
+    need = np.array([-np.inf if e is None else e - 1e-6 for e in ends])
+    return ok & (forward >= need)
 
 
 def walked_full_path(rp: Replay) -> np.ndarray:

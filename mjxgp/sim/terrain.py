@@ -48,6 +48,13 @@ def terrain_id(name: str) -> int:
     return TERRAINS.index(name)
 
 
+def slope_end_x(name: str) -> float | None:
+    """Forward position (m) where the terrain's last slope ends, None for flat ground. The
+    torso starts at x = 0, so this is also the forward displacement that crosses every slope."""
+    lengths = (0, 1, 1, 2)[int(_PROFILE[terrain_id(name)])]  # slope lengths the profile spans
+    return SLOPE_START_X + lengths * SLOPE_LENGTH if lengths else None
+
+
 def _rise(x: jax.Array) -> jax.Array:
     """0 before the slope, raised cosine over [x0, x0 + L], 1 after: the unit climb."""
     u = jnp.clip((x - SLOPE_START_X) / SLOPE_LENGTH, 0.0, 1.0)
