@@ -315,7 +315,13 @@ def seed_comparison_section(run: Run, rr: RunReplay) -> list[str]:
         f"Best solution {rr.solutions[top].label}: forward {rp.forward[top, 0]:+.3f} m, lateral "
         f"{rp.lateral[top, 0]:+.3f} m{fell[top]}. Best seed {rr.solutions[bs].label}: forward "
         f"{rp.forward[bs, 0]:+.3f} m, lateral {rp.lateral[bs, 0]:+.3f} m{fell[bs]}.",
-        f"Improvement: forward {fwd:+.0f}%, lateral drift {lat:+.0f}% (paper: 360% and 43%).",
+        f"Improvement: forward {fwd:+.0f}%, lateral drift {lat:+.0f}% (paper: 360% and 43%)."
+        + (
+            f" The best seed drifts under {checks.SMALL_DRIFT_M * 100:.0f} cm, so the lateral "
+            "percentage says little: compare the drifts in metres."
+            if abs(rp.lateral[bs, 0]) < checks.SMALL_DRIFT_M
+            else ""
+        ),
         "",
     ]
 

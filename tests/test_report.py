@@ -95,3 +95,21 @@ def test_a_video_ends_where_its_stage_ends(tmp_path) -> None:
     assert job_full.qpos.shape == (T, nq) and "falls" not in cap_full
     assert job_c.qpos.shape == (T, nq) and "MuJoCo C at the accurate settings" in cap_c
     assert len({j.mp4 for _, j in jobs}) == 3 and job_c.gif.name == "run0_c1_s0_flat_c_accurate.gif"
+
+
+def test_seed_comparison_warns_of_a_round_off_sized_seed_drift() -> None:
+    def section(seed_lateral: float) -> str:
+        rp = SimpleNamespace(
+            forward=np.array([[1.5], [0.6]]),
+            lateral=np.array([[0.1], [seed_lateral]]),
+            fell=np.zeros((2, 1), bool),
+            fitness=np.array([1.4, 0.6]),
+        )
+        labels = [SimpleNamespace(label=x) for x in ("run0 c1", "seed2")]
+        rr = SimpleNamespace(replay=rp, top=0, n_best=1, solutions=labels)
+        run = SimpleNamespace(cfg=SimpleNamespace(scenario=SimpleNamespace(terrains=("flat",))))
+        return "\n".join(report.seed_comparison_section(run, rr))
+
+    tiny, paper_like = section(-0.004), section(0.035)
+    assert "lateral drift -2400%" in tiny and "says little" in tiny
+    assert "lateral drift -186%" in paper_like and "says little" not in paper_like

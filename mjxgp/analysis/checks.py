@@ -144,6 +144,11 @@ def displacement_rows(solutions: Sequence[Solution], rp: Replay) -> str:
     return "\n".join(rows)
 
 
+SMALL_DRIFT_M = 0.01
+"""A best seed's lateral drift under this (m) makes improvement_over_seed's lateral percentage
+a ratio to round-off-sized numbers (the paper's seed drifted 3.5 cm)."""
+
+
 def improvement_over_seed(
     best_forward: float, best_lateral: float, seed_forward: float, seed_lateral: float
 ) -> tuple[float, float]:
