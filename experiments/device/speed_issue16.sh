@@ -69,7 +69,8 @@ for flags in "${XLA_SETS[@]}"; do
 done
 
 # not issue 16's, and not in the default PARTS: the GPU cost of one offspring_redraws round
-# (BENCHMARKS.md, "Feasible offspring"), on the flat run's newest checkpoint (generation 100; the CPU figures used its generation 69)
+# (BENCHMARKS.md, "Feasible offspring"), on the flat run's newest checkpoint (generation 100;
+# the CPU figures used its generation 69)
 part offspring 150 90 parts=[variation,offspring] offspring_rounds=[0,1,4] \
   population_from=experiments/results/flat_issue10/run population=$OFF_POP horizon_s=$H \
   repeats=$REP
