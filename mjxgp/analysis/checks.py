@@ -49,13 +49,14 @@ def stages_complete(
     if scenario.max_forward_m is not None:
         ok = ok & (forward >= scenario.max_forward_m - 1e-6)
     ends = [slope_end_x(t) for t in scenario.terrains]
-    need = np.array([-np.inf if e is None else e - 1e-6 for e in ends])
+    need = np.array([-np.inf if e is None else e for e in ends])
     return ok & (forward >= need)
 
 
 def walked_full_path(rp: Replay) -> np.ndarray:
-    """bool[N]: :data:`FULL_PATH_RULE` on the (single-stage) full-sine replay."""
-    return np.all(~rp.fell, axis=-1) & ~rp.invalid & (rp.forward[:, 0] >= FULL_SINE_END_M)
+    """bool[N]: :data:`FULL_PATH_RULE` on the (single-stage) full-sine replay: its stage
+    complete, the sine's end being FULL_SINE_END_M."""
+    return completed(rp).all(axis=-1)
 
 
 def cell(forward: float, lateral: float, fell: bool) -> str:
