@@ -26,7 +26,8 @@ if [ "${SMOKE:-0}" = 1 ]; then  # tiny sizes: checks the commands, not the speed
 else
   W2=[500,4000]; W3=[16000]; CW=[500,4000]; TW=[4096,16384,65536]; PW=[500,8000]; STEPS=100
   POP=${FID_POP:-54}; SEEDS=10; H=30; REP=3; OFF_POP=500
-  XLA_SETS=(--xla_gpu_enable_command_buffer=
+  # the first, no flags, is the same-call baseline (levers may have run in another call)
+  XLA_SETS=("" --xla_gpu_enable_command_buffer=
     --xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL)
 fi
 LEVERS=${LEVERS:-[fixed_arms,cg,ls3,sensors_once,default]}
@@ -59,8 +60,8 @@ part levers_16k 120 50 parts=[levers] levers="$LEVERS" lever_worlds="$W3" lever_
 part fidelity 150 90 parts=[lever_fidelity] levers=[default] population_from=$POPULATION \
   population=$POP prepend_seeds=$SEEDS horizon_s=$H
 # XLA options for a latency-bound loop, each its own process (flags are read at start-up);
-# compare with the default row of `levers` above (same machine, same call)
-i=0
+# compared with xla_flags_0, the default lever without flags, in the same call
+i=-1
 for flags in "${XLA_SETS[@]}"; do
   i=$((i + 1))
   wanted xla_flags && echo "XLA_FLAGS=$flags"
