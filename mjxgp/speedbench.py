@@ -374,6 +374,7 @@ def bench_throughput(cfg: Any) -> dict[str, Any]:
                     "times_s": t["times_s"],
                 }
             )
+            print(f"[bench] throughput: {throughput_line(rows[-1])}", flush=True)
             del compiled, dx
     return {"steps": steps, "rows": rows}
 
@@ -649,6 +650,7 @@ def bench_profile(cfg: Any) -> dict[str, Any]:
             out["rows"].append(
                 {"lever": name, **_sizes(m, d0), **profile_step(m, d0, n, cfg.repeats)}
             )
+            print("[bench] profile:\n" + "\n".join(profile_lines(out["rows"][-1])), flush=True)
     return out
 
 
@@ -853,43 +855,53 @@ def throughput_table(res: dict[str, Any]) -> list[str]:
         f"{'lever':<28} {'worlds':>7} {'ms/step':>9} {'steps/s':>12} {'KiB/world':>10} "
         f"{'peak GiB':>9}",
     ]
-    for r in res["rows"]:
-        per = r["buffer_bytes_per_world"]
-        peak = r["peak_device_bytes"]
-        lines.append(
-            f"{r['lever']:<28} {r['worlds']:>7} {r['step_ms']:>9.3f} "
-            f"{r['physics_steps_per_s']:>12.0f} {'-' if per is None else f'{per / 1024:.1f}':>10} "
-            f"{'-' if peak is None else f'{peak / 2**30:.2f}':>9}"
-        )
-    return lines
+    return lines + [throughput_line(r) for r in res["rows"]]
+
+
+def throughput_line(r: dict[str, Any]) -> str:
+    """One row of bench_throughput as a table line (also printed as soon as it is measured,
+    so a part cut by a time limit keeps what it measured)."""
+    per = r["buffer_bytes_per_world"]
+    peak = r["peak_device_bytes"]
+    return (
+        f"{r['lever']:<28} {r['worlds']:>7} {r['step_ms']:>9.3f} "
+        f"{r['physics_steps_per_s']:>12.0f} {'-' if per is None else f'{per / 1024:.1f}':>10} "
+        f"{'-' if peak is None else f'{peak / 2**30:.2f}':>9}"
+    )
 
 
 def profile_table(res: dict[str, Any]) -> list[str]:
     lines = ["profile: one vmapped mjx.step"]
     for r in res["rows"]:
+        lines += profile_lines(r)
+    return lines
+
+
+def profile_lines(r: dict[str, Any]) -> list[str]:
+    """One row of bench_profile (a lever at one batch size) as table lines (also printed as
+    soon as it is measured)."""
+    lines = [
+        f"  {r['lever']} (nv {r['nv']}, {r['ncon']} contact slots, {r['nefc']} rows), "
+        f"{r['worlds']} worlds: {r['step_ms']:.3f} ms/step wall; {r['kernels']} kernels "
+        f"(HLO), longest dependent chain {r['longest_chain']}"
+    ]
+    dev = r.get("device") or {}
+    if "by_stage_ns" in dev:
         lines.append(
-            f"  {r['lever']} (nv {r['nv']}, {r['ncon']} contact slots, {r['nefc']} rows), "
-            f"{r['worlds']} worlds: {r['step_ms']:.3f} ms/step wall; {r['kernels']} kernels "
-            f"(HLO), longest dependent chain {r['longest_chain']}"
+            f"    device: {dev['kernels']:.0f} kernels/step traced, busy "
+            f"{dev['busy_ns'] / 1e6:.3f} ms of a {dev['span_ns'] / 1e6:.3f} ms span"
         )
-        dev = r.get("device") or {}
-        measured = "by_stage_ns" in dev
-        if measured:
-            lines.append(
-                f"    device: {dev['kernels']:.0f} kernels/step traced, busy "
-                f"{dev['busy_ns'] / 1e6:.3f} ms of a {dev['span_ns'] / 1e6:.3f} ms span"
-            )
-        elif dev:
-            lines.append(f"    device trace: {dev.get('error', 'none')}")
-        else:
-            lines.append("    device trace: no device kernels recorded (CPU)")
-        stages = sorted(r["kernels_by_stage"], key=lambda s: -dev.get("by_stage_ns", {}).get(s, 0))
-        for s in stages:
-            t = dev.get("by_stage_ns", {}).get(s)
-            ms = f"{t / 1e6:8.3f} ms" if t is not None else "       -"
-            lines.append(f"    {s:<18} {r['kernels_by_stage'][s]:>5} kernels {ms}")
-        for t in dev.get("top", [])[:5]:
-            lines.append(f"    top kernel {t['op']:<40} {t['stage']:<14} {t['ns'] / 1e3:8.1f} us")
+    elif dev:
+        lines.append(f"    device trace: {dev.get('error', 'none')}")
+    else:
+        lines.append("    device trace: no device kernels recorded (CPU)")
+    stages = sorted(r["kernels_by_stage"], key=lambda s: -dev.get("by_stage_ns", {}).get(s, 0))
+    for s in stages:
+        t = dev.get("by_stage_ns", {}).get(s)
+        ms = f"{t / 1e6:8.3f} ms" if t is not None else "       -"
+        lines.append(f"    {s:<18} {r['kernels_by_stage'][s]:>5} kernels {ms}")
+    for t in dev.get("top", [])[:5]:
+        lines.append(f"    top kernel {t['op']:<40} {t['stage']:<14} {t['ns'] / 1e3:8.1f} us")
     return lines
 
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16 on one GPU in one device call (under 8 minutes on an H100): where a physics step's
+# Issue 16 on one GPU, over two or three device calls (PARTS, below): where a physics step's
 # time goes, what each speed lever buys (physics only, 500/4000/16000 worlds, as_is baseline and
 # MuJoCo C on every core in the same process), throughput and memory per world at 4k/16k/64k,
 # and the GPU fidelity check of the adopted defaults against MuJoCo C at 1 ms. Every part is a
@@ -52,20 +52,23 @@ part() {  # part NAME LIMIT_S ESTIMATE_S ARGS...: one bench run, skipped if the 
 
 part levers 200 60 parts=[levers] levers="$LEVERS" lever_worlds="$W2" lever_c_worlds="$CW" \
   physics_steps=$STEPS repeats=$REP
-part profile 90 40 parts=[profile] levers=[default] profile_worlds="$PW" repeats=$REP
-part throughput 90 40 parts=[throughput] levers=[default] throughput_worlds="$TW" \
+part profile 200 130 parts=[profile] levers=[default] profile_worlds="$PW" repeats=$REP
+part throughput 200 130 parts=[throughput] levers=[default] throughput_worlds="$TW" \
   physics_steps=$((STEPS / 2 + 1)) repeats=$REP
-part levers_16k 120 50 parts=[levers] levers="$LEVERS" lever_worlds="$W3" lever_c_worlds=[] \
+part levers_16k 180 100 parts=[levers] levers="$LEVERS" lever_worlds="$W3" lever_c_worlds=[] \
   physics_steps=$STEPS repeats=$REP
-part fidelity 150 90 parts=[lever_fidelity] levers=[default] population_from=$POPULATION \
+part fidelity 240 150 parts=[lever_fidelity] levers=[default] population_from=$POPULATION \
   population=$POP prepend_seeds=$SEEDS horizon_s=$H
+# On an H200 (2026-12-17) the limits of 90 s (profile, throughput) and 50 s (each XLA run)
+# cut every part before its first figure: compiling as_is and the default at each size takes
+# longer. Profile and throughput now print each row as it is measured.
 # XLA options for a latency-bound loop, each its own process (flags are read at start-up);
 # compared with xla_flags_0, the default lever without flags, in the same call
 i=-1
 for flags in "${XLA_SETS[@]}"; do
   i=$((i + 1))
   wanted xla_flags && echo "XLA_FLAGS=$flags"
-  XLA_FLAGS=$flags part "xla_flags_$i" 50 40 parts=[levers] levers=[default] lever_worlds="$W2" \
+  XLA_FLAGS=$flags part "xla_flags_$i" 110 90 parts=[levers] levers=[default] lever_worlds="$W2" \
     lever_c_worlds=[] physics_steps=$STEPS repeats=$REP
 done
 
