@@ -687,7 +687,7 @@ def physics_variants(sim: SimConfig) -> dict[str, mujoco.MjModel]:
     base = build_model(sim)
 
     def variant(pairs: bool, servo: bool) -> mujoco.MjModel:
-        spec = robot_spec(sim.fixed_arms)
+        spec = robot_spec(sim.fixed_arms, capsule_feet=sim.capsule_feet)
         if not pairs:
             for p in [p for p in spec.pairs if p.classname.name == "leg_leg"]:
                 spec.delete(p)

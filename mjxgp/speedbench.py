@@ -44,6 +44,7 @@ from mjxgp.timing import interleaved, timed
 # issue 16's starting point, spelled out so that "as_is" keeps meaning it when defaults change
 AS_IS: Mapping[str, Any] = {
     "fixed_arms": False,
+    "capsule_feet": False,
     "solver": "newton",
     "cone": "pyramidal",
     "iterations": 1,
@@ -56,6 +57,8 @@ AS_IS: Mapping[str, Any] = {
 LEVERS: Mapping[str, Mapping[str, Any]] = {
     "as_is": {},
     "fixed_arms": {"fixed_arms": True},
+    # the feet's leg-leg contacts on capsules (mjxgp.sim.model.feet_as_capsules)
+    "capsule_feet": {"capsule_feet": True},
     "cg": {"solver": "cg"},
     "elliptic": {"cone": "elliptic"},
     "no_limits": {"disable": ("limit",)},

@@ -11,7 +11,16 @@ import pytest
 from mujoco import mjx
 
 from mjxgp.sim import CPGConfig
-from mjxgp.sim.model import LEGS, MODEL_PATH, default_model, leg_leg, robot_index
+from mjxgp.sim.model import (
+    FOOT_CAPSULES,
+    LEGS,
+    MODEL_PATH,
+    default_model,
+    foot_capsule_names,
+    leg_leg,
+    robot_index,
+    robot_model,
+)
 from mjxgp.sim.physics import initial_data
 
 CROSSED_ROLL = -0.48  # rad, both hips: the evolved champion of issue 10, feet moved inward
@@ -97,6 +106,58 @@ def test_leg_contacts_in_mjx():
 
     dist, force, _ = contacts(initial_data(m, "flat", CPGConfig()))
     assert np.all(dist > 0.005) and np.all(force == 0)
+
+
+def test_capsule_feet_stand_in_for_the_foot_box_in_leg_pairs_only():
+    box, caps = robot_model(True), robot_model(True, capsule_feet=True)
+    np.testing.assert_array_equal(caps.body_mass, box.body_mass)  # massless stand-ins
+    np.testing.assert_array_equal(caps.body_inertia, box.body_inertia)
+    idx = robot_index(caps)
+    assert idx.leg_geoms.shape == (2, 3 + FOOT_CAPSULES)
+    legs = leg_leg(idx, caps.pair_geom1, caps.pair_geom2)
+    # thigh/shank 4 pairs; each shank against the other foot's capsules; capsules x capsules
+    assert legs.sum() == 4 + 2 * FOOT_CAPSULES + FOOT_CAPSULES**2
+    assert np.all(caps.pair_dim[legs] == 1)
+    assert (~legs).sum() == 8  # the sole spheres' ground pairs, unchanged
+    foot_ids = {caps.geom(f"{s}_foot").id for s in LEGS}
+    assert not foot_ids & {*caps.pair_geom1, *caps.pair_geom2}
+    for side in LEGS:  # inside the box's outline, reaching its faces
+        b = caps.geom(f"{side}_foot")
+        half = b.size
+        ends = []
+        for name in foot_capsule_names(side):
+            g = caps.geom(name)
+            assert g.bodyid == b.bodyid and g.group == 3 and g.contype == 0
+            r, half_len = g.size[0], g.size[1]
+            ends.append(g.pos - b.pos + [half_len + r, r, r])
+            ends.append(g.pos - b.pos - [half_len + r, r, r])
+        np.testing.assert_allclose(np.max(ends, 0), half, atol=1e-9)
+        np.testing.assert_allclose(np.min(ends, 0), -half, atol=1e-9)
+
+
+def test_capsule_feet_touch_where_the_foot_box_does():
+    """Over random leg poses, the stand-in capsules find a leg contact whenever the box model
+    finds one deeper than the capsules' rounded corners cut off, and never where it has none."""
+    box, caps = robot_model(True), robot_model(True, capsule_feet=True)
+    rng = np.random.default_rng(0)
+    ranges = robot_index(box).leg_range
+    depth = {}
+    for name, m in (("box", box), ("caps", caps)):
+        idx, d, rows = robot_index(m), mujoco.MjData(m), []
+        for q in rng.uniform(ranges[..., 0], ranges[..., 1], (1000, *ranges.shape[:2])):
+            d.qpos[:] = m.qpos0
+            d.qpos[idx.leg_qpos] = q
+            mujoco.mj_forward(m, d)
+            dist, _ = c_leg_contacts(m, d)
+            rows.append(dist.min(initial=np.inf))
+        rng = np.random.default_rng(0)  # the same poses for both
+        depth[name] = np.array(rows)
+    touching = depth["box"] < 0
+    assert touching.sum() > 100  # random poses often cross the legs
+    # the rounded ends cut up to 6.6 mm off the box's corners (0.3 % of touching poses)
+    assert np.all(depth["caps"][depth["box"] < -0.007] < 0)
+    assert not np.any((depth["caps"] < 0) & ~touching)  # the capsules lie inside the box
+    assert np.mean(depth["caps"][touching] < 0) > 0.95
 
 
 def test_servo_is_the_published_mx28():

@@ -33,6 +33,12 @@ TORSO = "torso"
 SPEED_LIMIT = "servo_no_load_speed"  # <numeric> in the model: the MX-28's no-load speed (rad/s)
 # The leg geoms that collide with the other leg (models/darwin_op.xml, "Leg self-collision")
 LEG_GEOMS: tuple[str, ...] = ("thigh", "shank", "foot")
+# sim.capsule_feet (issue 16): in the leg-leg pairs each foot box is stood in for by this many
+# capsules along the foot, side by side across its width, radius its half-thickness. Four
+# leave gaps of 4.7 mm between neighbours, narrower than any leg geom (13 mm the thinnest), so
+# nothing of the other leg passes through a foot; MJX tests every capsule-capsule pair in one
+# batched call, where the box costs a box-box and two capsule-box tests (BENCHMARKS.md).
+FOOT_CAPSULES = 4
 # The joints the paper's programs never drive: the head and the arms, held by their servos at
 # 0 rad (the actuators' ctrl stays 0). sim.fixed_arms welds them there (weld_arms); the
 # default since issue 16, where welded arms passed the fidelity check against the servo-held
@@ -50,14 +56,15 @@ class RobotIndex:
     """Static addresses into the model's arrays (numpy ints; fixed at trace time).
 
     leg_qpos, leg_ctrl, leg_range: [2 legs, 6 joints] in LEG_JOINTS order.
-    leg_geoms: [2 legs, 3] in LEG_GEOMS order; a contact is leg-leg when its geom1 is in one
-    row and its geom2 in the other (d.contact in MuJoCo C, d._impl.contact in MJX).
+    leg_geoms: [2 legs, 3 (+ FOOT_CAPSULES)] in LEG_GEOMS order (leg_geom_ids); a contact is
+    leg-leg when its geom1 is in one row and its geom2 in the other (d.contact in MuJoCo C,
+    d._impl.contact in MJX).
     """
 
     leg_qpos: np.ndarray  # int[2, 6]
     leg_ctrl: np.ndarray  # int[2, 6]
     leg_range: np.ndarray  # f[2, 6, 2] (rad)
-    leg_geoms: np.ndarray  # int[2, 3] colliding geoms of the left and right leg
+    leg_geoms: np.ndarray  # int[2, 3 or 7] colliding geoms of the left and right leg
     sphere_geoms: np.ndarray  # int[8]
     sphere_mocap: np.ndarray  # int[8] mocap index of each sphere's ground plane
     torso_body: int
@@ -101,20 +108,81 @@ def weld_arms(spec: mujoco.MjSpec) -> mujoco.MjSpec:
     return spec
 
 
-def robot_spec(fixed_arms: bool = False, path: str | Path = MODEL_PATH) -> mujoco.MjSpec:
-    """mujoco.MjSpec of the robot model file, the arms and head welded if ``fixed_arms``."""
+def foot_capsule_names(leg: str) -> list[str]:
+    """The capsules that stand in for ``leg``'s foot box under sim.capsule_feet."""
+    return [f"{leg}_foot_capsule{i}" for i in range(FOOT_CAPSULES)]
+
+
+def feet_as_capsules(spec: mujoco.MjSpec) -> mujoco.MjSpec:
+    """``spec`` (changed in place) with each foot box replaced, in every contact pair, by
+    FOOT_CAPSULES massless capsules inside the box's outline: along the foot (x), their
+    rounded ends at the box's toe and heel faces, spread across its width (y) so that the
+    outer ones touch its sides, radius the box's half-thickness. The box keeps its mass and
+    stays as drawn; the capsules are in geom group 3, which viewers hide by default. A pair
+    with the foot becomes one pair per capsule (foot-foot: FOOT_CAPSULES squared), each with
+    the pair's own class and settings (leg_leg: condim 1)."""
+    feet = {f"{leg}_foot": foot_capsule_names(leg) for leg in LEGS}
+    for box_name, names in feet.items():
+        box = spec.geom(box_name)
+        (hx, hy, hz), (px, py, pz) = box.size, box.pos
+        if not np.allclose(box.quat, [1, 0, 0, 0]):
+            raise ValueError(f"{box_name}: capsule_feet expects an axis-aligned foot box")
+        for name, y in zip(names, np.linspace(py - hy + hz, py + hy - hz, len(names)), strict=True):
+            spec.body(box_name).add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                fromto=[px - hx + hz, y, pz, px + hx - hz, y, pz],
+                size=[hz, 0, 0],
+                mass=0,
+                contype=0,
+                conaffinity=0,
+                group=3,
+                rgba=box.rgba,
+            )
+    for pair in list(spec.pairs):
+        ones = feet.get(pair.geomname1, [pair.geomname1])
+        twos = feet.get(pair.geomname2, [pair.geomname2])
+        if len(ones) == len(twos) == 1:
+            continue
+        for a in ones:
+            for b in twos:
+                spec.add_pair(
+                    default=pair.classname,
+                    geomname1=a,
+                    geomname2=b,
+                    condim=pair.condim,
+                    friction=pair.friction,
+                    solref=pair.solref,
+                    solreffriction=pair.solreffriction,
+                    solimp=pair.solimp,
+                    margin=pair.margin,
+                    gap=pair.gap,
+                )
+        spec.delete(pair)
+    return spec
+
+
+def robot_spec(
+    fixed_arms: bool = False, path: str | Path = MODEL_PATH, *, capsule_feet: bool = False
+) -> mujoco.MjSpec:
+    """mujoco.MjSpec of the robot model file, the arms and head welded if ``fixed_arms``,
+    the feet's leg-leg contacts on capsules if ``capsule_feet`` (feet_as_capsules)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"robot model not found: {path}")
     spec = mujoco.MjSpec.from_file(str(path))
-    return weld_arms(spec) if fixed_arms else spec
+    if fixed_arms:
+        weld_arms(spec)
+    return feet_as_capsules(spec) if capsule_feet else spec
 
 
 @functools.cache
-def robot_model(fixed_arms: bool = False) -> mujoco.MjModel:
-    """The packaged model (default_model), or its fixed-arms variant compiled from the same
-    file (treat as read-only; copy before changing options)."""
-    return robot_spec(True).compile() if fixed_arms else default_model()
+def robot_model(fixed_arms: bool = False, capsule_feet: bool = False) -> mujoco.MjModel:
+    """The packaged model (default_model), or its variant compiled from the same file (treat
+    as read-only; copy before changing options)."""
+    if not fixed_arms and not capsule_feet:
+        return default_model()
+    return robot_spec(fixed_arms, capsule_feet=capsule_feet).compile()
 
 
 def robot_index(m: mujoco.MjModel) -> RobotIndex:
@@ -137,7 +205,7 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
         leg_qpos=leg_qpos,
         leg_ctrl=leg_ctrl,
         leg_range=leg_range,
-        leg_geoms=np.array([[m.geom(f"{s}_{g}").id for g in LEG_GEOMS] for s in LEGS]),
+        leg_geoms=np.array([leg_geom_ids(m, s) for s in LEGS]),
         sphere_geoms=spheres,
         sphere_mocap=mocap,
         torso_body=m.body(TORSO).id,
@@ -149,6 +217,15 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
         torque_limit=float(force[0, 1]),
         speed_limit=float(m.numeric(SPEED_LIMIT).data[0]),
     )
+
+
+def leg_geom_ids(m: mujoco.MjModel, leg: str) -> list[int]:
+    """The geoms of ``leg`` that collide with the other leg: LEG_GEOMS, then the foot's
+    capsules where the model has them (feet_as_capsules)."""
+    ids = [m.geom(f"{leg}_{g}").id for g in LEG_GEOMS]
+    if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, foot_capsule_names(leg)[0]) >= 0:
+        ids += [m.geom(n).id for n in foot_capsule_names(leg)]
+    return ids
 
 
 def leg_leg(idx: RobotIndex, geom1: Any, geom2: Any) -> Any:

@@ -68,6 +68,14 @@ class SimConfig:
             "leg programs only): 18 DoF instead of 26"
         },
     )
+    # Off until its GPU time and fidelity are measured (BENCHMARKS.md, "The contact set").
+    capsule_feet: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "leg-leg contacts of each foot on 4 capsules inside its box instead of the "
+            "box (one batched capsule-capsule test in MJX instead of box-box and capsule-box)"
+        },
+    )
     # Newton factors an nv x nv Hessian every step; CG is cheaper per iteration, but at 1
     # iteration it leaves the contacts unconverged: the robot falls (issue 16), so Newton stays.
     solver: Literal["newton", "cg"] | None = dataclasses.field(
@@ -148,16 +156,16 @@ class SimConfig:
 
 
 def build_model(sim: SimConfig) -> mujoco.MjModel:
-    """A copy of the robot model (with the arms welded if sim.fixed_arms) with SimConfig's
-    overrides applied."""
+    """A copy of the robot model (with the arms welded if sim.fixed_arms, the feet's leg-leg
+    contacts on capsules if sim.capsule_feet) with SimConfig's overrides applied."""
     # MjModel's copy is a deep copy
-    return apply_overrides(copy.copy(robot_model(sim.fixed_arms)), sim)
+    return apply_overrides(copy.copy(robot_model(sim.fixed_arms, sim.capsule_feet)), sim)
 
 
 def apply_overrides(m: mujoco.MjModel, sim: SimConfig) -> mujoco.MjModel:
     """``m`` (changed in place) with SimConfig's solver overrides; also for models compiled
     from an MjSpec of the robot, such as the viewer's with its drawn terrain (sim.fixed_arms
-    is the spec's: mjxgp.sim.model.robot_spec)."""
+    and sim.capsule_feet are the spec's: mjxgp.sim.model.robot_spec)."""
     if sim.timestep is not None:
         m.opt.timestep = sim.timestep
     if sim.iterations is not None:

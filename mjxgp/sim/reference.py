@@ -37,11 +37,16 @@ from mjxgp.sim.scenario import Scenario
 from mjxgp.sim.terrain import terrain_id
 
 # The settings physics is checked against: a 1 ms step, a converged solver (100 iterations,
-# 50 line-search steps), Newton, and the robot as built (arms and head servo-held, not welded),
-# whatever SimConfig's defaults. A fast setting is adopted only if it keeps a population's
-# results here.
+# 50 line-search steps), Newton, and the robot as built (arms and head servo-held, not welded;
+# the foot boxes in the leg-leg contacts), whatever SimConfig's defaults. A fast setting is
+# adopted only if it keeps a population's results here.
 ACCURATE = SimConfig(
-    timestep=0.001, iterations=100, ls_iterations=50, fixed_arms=False, solver="newton"
+    timestep=0.001,
+    iterations=100,
+    ls_iterations=50,
+    fixed_arms=False,
+    capsule_feet=False,
+    solver="newton",
 )
 
 
