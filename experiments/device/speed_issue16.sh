@@ -6,10 +6,11 @@
 # `python -m mjxgp.bench` part (mjxgp/speedbench.py); its JSON and log go to $OUT, and a short
 # table of everything is printed last. Parts run in order of importance (the GPU fidelity check
 # comes after the timings: the levers' CPU fidelity verdicts are in BENCHMARKS.md) and are
-# skipped when BUDGET_S would be exceeded. PARTS picks a subset (default, in this order: levers
-# profile throughput levers_16k fidelity xla_flags), so the work can be split over short calls:
-# a call that the device pool takes back returns nothing, and a short one loses less. One more
-# part is run only when named: offspring, the cost of training's offspring_redraws.
+# skipped when BUDGET_S would be exceeded. PARTS picks a subset (default, in this order:
+# levers capsule_feet profile throughput levers_16k fidelity xla_flags), so the work can be
+# split over short calls: a call that the device pool takes back returns nothing, and a short
+# one loses less. One more part is run only when named: offspring, the cost of training's
+# offspring_redraws.
 # Sizes can be shrunk for a CPU dry run (slow compiles), e.g.
 #   OUT=/tmp/o SMOKE=1 LEVERS=[cg] LIMIT_SCALE=10 BUDGET_S=3000 bash experiments/device/speed_issue16.sh
 set -uo pipefail
@@ -21,17 +22,18 @@ source experiments/device/setup.sh
 PY=${PY:-python3}
 device_card
 if [ "${SMOKE:-0}" = 1 ]; then  # tiny sizes: checks the commands, not the speed
-  W2=[2]; W3=[3]; CW=[2]; TW=[2]; PW=[2]; STEPS=3; POP=2; SEEDS=1; H=0.2; REP=1; OFF_POP=8
+  W2=[2]; W3=[3]; W23=[2,3]; CW=[2]; TW=[2]; PW=[2]; STEPS=3; POP=2; SEEDS=1; H=0.2; REP=1; OFF_POP=8
   XLA_SETS=()
 else
-  W2=[500,4000]; W3=[16000]; CW=[500,4000]; TW=[4096,16384,65536]; PW=[500,8000]; STEPS=100
+  W2=[500,4000]; W3=[16000]; W23=[500,4000,16000]; CW=[500,4000]; TW=[4096,16384,65536]; PW=[500,8000]; STEPS=100
   POP=${FID_POP:-54}; SEEDS=10; H=30; REP=3; OFF_POP=500
   # the first, no flags, is the same-call baseline (levers may have run in another call)
   XLA_SETS=("" --xla_gpu_enable_command_buffer=
     --xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL)
 fi
 LEVERS=${LEVERS:-[fixed_arms,cg,ls3,sensors_once,default]}
-PARTS=" ${PARTS:-levers profile throughput levers_16k fidelity xla_flags} "
+DEFAULTS=fixed_arms+ls3+sensors_once  # "default" spelled as levers, to add one to it
+PARTS=" ${PARTS:-levers capsule_feet profile throughput levers_16k fidelity xla_flags} "
 wanted() { [[ $PARTS == *" $1 "* ]]; }  # wanted PART: PART is one of PARTS
 POPULATION=experiments/results/flat_h200_issue10/run
 
@@ -52,6 +54,9 @@ part() {  # part NAME LIMIT_S ESTIMATE_S ARGS...: one bench run, skipped if the 
 
 part levers 200 60 parts=[levers] levers="$LEVERS" lever_worlds="$W2" lever_c_worlds="$CW" \
   physics_steps=$STEPS repeats=$REP
+# the contact-set lever (sim.capsule_feet, BENCHMARKS.md) on top of the defaults
+part capsule_feet 200 100 parts=[levers] levers=[default,$DEFAULTS+capsule_feet] \
+  lever_worlds="$W23" lever_c_worlds="$CW" physics_steps=$STEPS repeats=$REP
 part profile 200 130 parts=[profile] levers=[default] profile_worlds="$PW" repeats=$REP
 part throughput 200 130 parts=[throughput] levers=[default] throughput_worlds="$TW" \
   physics_steps=$((STEPS / 2 + 1)) repeats=$REP
