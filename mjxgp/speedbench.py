@@ -279,6 +279,7 @@ def bench_lever_fidelity(cfg: Any, programs: Any, horizon: float) -> dict[str, A
             print(f"[bench] lever_fidelity: MuJoCo C, {name}", flush=True)
             c = c_outcomes(chosen, horizon, lever_sim(name, cfg.sim), cfg.gp, cfg.c_threads)
             rows[name]["c"] = fidelity_stats(c, ref, sc)
+            rows[name]["c_outcomes"] = {k: np.asarray(v).tolist() for k, v in c.items()}
     base = rows["as_is"]["mjx"]
     for row in rows.values():
         row["verdict"] = fidelity_verdict(row["mjx"], base)
