@@ -1,7 +1,7 @@
 """``python -m mjxgp.report <run folder> [key=value ...]``: the paper's figures and tables for
-one run, as report.md + PNGs, and videos (MP4 + GIF, ``video/``) of the best of each run and
-controller on each stage and on the full slope, where an OpenGL backend renders
-(mjxgp.analysis.video).
+one run, as report.md + PNGs, and videos (MP4 + GIF, ``video/``) of the best of each
+controller (``video_each_run=true``: of each run and controller) on each stage and on the full
+slope, where an OpenGL backend renders (mjxgp.analysis.video).
 
 Writes ``<run folder>/report/`` (or ``out=``). Every replay stacks all its individuals into one
 batched MJX call per scenario. ``replay_s`` shortens every replayed stage (tests, quick looks);
@@ -77,14 +77,18 @@ def video_jobs(
     folder: Path,
     fps: float,
     accurate: Sequence[tuple[Solution, replay.Reference]] = (),
+    chosen: Sequence[int] | None = None,
 ) -> list[tuple[str, vid.VideoJob]]:
-    """(caption, job) of every video: each solution on each stage in MJX, then on the full
-    slope, then each (solution, its MuJoCo C replay at the accurate settings) of ``accurate``
-    on each stage; each up to the stage's end (:func:`stage_frames`).
+    """(caption, job) of every video: each solution (those at the indices ``chosen``; None:
+    all) on each stage in MJX, then on the full slope, then each (solution, its MuJoCo C
+    replay at the accurate settings) of ``accurate`` on each stage; each up to the stage's
+    end (:func:`stage_frames`).
     Files go to ``folder`` as <run>_<controller>_<stage>[_c_accurate].mp4 / .gif."""
     out = []
     terrains = normal.scenario.terrains
     for i, s in enumerate(sols):
+        if chosen is not None and i not in chosen:
+            continue
         stem = s.label.replace(" ", "_")
         stages = [(normal, k, f"s{k}_{t}", t) for k, t in enumerate(terrains)]
         stages.append((full, 0, "full_slope", "full slope"))
@@ -439,6 +443,7 @@ def build_report(
     out: str | Path | None = None,
     reference: bool = True,
     video: bool = True,
+    video_each_run: bool = False,
     run: Run | None = None,
 ) -> Path:
     """Replay the run's best individuals and write report.md and its figures; returns its path.
@@ -481,8 +486,15 @@ def build_report(
     md += plausibility_section(plaus)
     md += ["## Video", ""]
     if video:
+        best = [i for i in map(rr.best, cfg.controllers) if i is not None]
         clips = video_jobs(
-            run.solutions, rr.replay, full, out / "video", 1.0 / cfg.sim.cpg.control_dt, accurate
+            run.solutions,
+            rr.replay,
+            full,
+            out / "video",
+            1.0 / cfg.sim.cpg.control_dt,
+            accurate,
+            chosen=None if video_each_run else best,
         )
         say(f"rendering {len(clips)} videos")
         md += video_section(clips, out, say)
@@ -514,6 +526,15 @@ class ReportOptions:
     )
     video: bool = dataclasses.field(
         default=True, metadata={"help": "render the videos (MP4 + GIF; needs an OpenGL backend)"}
+    )
+    # A 30 s video is ~1.3 MB of MP4 and ~1.5 MB of GIF, and a results folder is committed:
+    # an up-and-down report with every run's best would hold ~20 of them.
+    video_each_run: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "videos of every run's best; false: of each controller's best only (the "
+            "ones MuJoCo C replays at the accurate settings)"
+        },
     )
 
     def __post_init__(self) -> None:  # messages start with the field: mjxgp.cli names the key

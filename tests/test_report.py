@@ -95,6 +95,13 @@ def test_a_video_ends_where_its_stage_ends(tmp_path) -> None:
     assert job_full.qpos.shape == (T, nq) and "falls" not in cap_full
     assert job_c.qpos.shape == (T, nq) and "MuJoCo C at the accurate settings" in cap_c
     assert len({j.mp4 for _, j in jobs}) == 3 and job_c.gif.name == "run0_c1_s0_flat_c_accurate.gif"
+    # by default only each controller's best gets videos (a results folder is committed)
+    two = SimpleNamespace(**{**vars(walked), "qpos": np.concatenate([qpos, qpos])})
+    two.active, two.fell = np.ones((2, 1, T), bool), np.zeros((2, 1), bool)
+    sols = [sol, SimpleNamespace(label="run1 c1")]
+    chosen = report.video_jobs(sols, two, two, tmp_path, 10.0, chosen=[1])
+    assert [j.mp4.name for _, j in chosen] == ["run1_c1_s0_flat.mp4", "run1_c1_full_slope.mp4"]
+    assert len(report.video_jobs(sols, two, two, tmp_path, 10.0)) == 4
 
 
 def test_seed_comparison_warns_of_a_round_off_sized_seed_drift() -> None:

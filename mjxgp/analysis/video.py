@@ -48,7 +48,9 @@ INSTALL_HINT = (
 )
 WIDTH, HEIGHT = 480, 360  # MP4 frame size (pixels); a multiple of 8 for the H.264 encoder
 GIF_WIDTH = 240  # GIF frames are scaled down to this width
-GIF_MAX_FRAMES = 300  # longer recordings are subsampled in the GIF (still real time)
+# longer recordings are subsampled in the GIF (still real time): a preview beside the MP4,
+# 5 frames a second over 30 s (300 frames made 3 MB GIFs, twice their MP4s)
+GIF_MAX_FRAMES = 150
 GROUND_RESOLUTION = 0.01  # m between heightfield samples along x
 GROUND_MARGIN = 1.5  # m of terrain drawn beyond the recorded torso positions
 CAMERA = {"distance": 1.2, "azimuth": 100.0, "elevation": -12.0}  # degrees; a side view
