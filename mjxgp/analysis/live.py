@@ -107,7 +107,9 @@ def viewer_model(terrain: str, sim: SimConfig) -> mujoco.MjModel:
     from mjxgp.sim.terrain import height_np
 
     x = np.arange(VIEW_X[0], VIEW_X[1] + 1e-9, GROUND_RESOLUTION)
-    spec = visual_spec(x, height_np(x, terrain), fixed_arms=sim.fixed_arms)
+    spec = visual_spec(
+        x, height_np(x, terrain), fixed_arms=sim.fixed_arms, capsule_feet=sim.capsule_feet
+    )
     return apply_overrides(spec.compile(), sim)
 
 

@@ -87,13 +87,15 @@ def visual_spec(
     ground_h: np.ndarray,
     path: Path = MODEL_PATH,
     fixed_arms: bool = DEFAULT_FIXED_ARMS,
+    capsule_feet: bool = False,
 ):
-    """mujoco.MjSpec of the robot model (arms welded if ``fixed_arms``: sim.fixed_arms) with
-    the drawn terrain (see the module docstring).
+    """mujoco.MjSpec of the robot model (arms welded if ``fixed_arms``: sim.fixed_arms; the
+    feet's leg-leg contacts on hidden capsules if ``capsule_feet``) with the drawn terrain
+    (see the module docstring).
 
     ground_x, ground_h f[G]: h(x) on an even grid; flat across y. Adds no joint, so qpos of
     the robot model fits the compiled model unchanged, and no contact (contype 0)."""
-    spec = robot_spec(fixed_arms, path)
+    spec = robot_spec(fixed_arms, path, capsule_feet=capsule_feet)
     spec.visual.global_.offwidth = max(spec.visual.global_.offwidth, WIDTH)
     spec.visual.global_.offheight = max(spec.visual.global_.offheight, HEIGHT)
     for n in FOOT_SPHERES:  # the contact planes (mocap bodies ground_<sphere>): hidden
