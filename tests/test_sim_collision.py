@@ -139,18 +139,19 @@ def test_capsule_feet_touch_where_the_foot_box_does():
     """Over random leg poses, the stand-in capsules find a leg contact whenever the box model
     finds one deeper than the capsules' rounded corners cut off, and never where it has none."""
     box, caps = robot_model(True), robot_model(True, capsule_feet=True)
-    rng = np.random.default_rng(0)
     ranges = robot_index(box).leg_range
+    poses = np.random.default_rng(0).uniform(
+        ranges[..., 0], ranges[..., 1], (1000, *ranges.shape[:2])
+    )
     depth = {}
     for name, m in (("box", box), ("caps", caps)):
         idx, d, rows = robot_index(m), mujoco.MjData(m), []
-        for q in rng.uniform(ranges[..., 0], ranges[..., 1], (1000, *ranges.shape[:2])):
+        for q in poses:  # the same poses for both
             d.qpos[:] = m.qpos0
             d.qpos[idx.leg_qpos] = q
             mujoco.mj_forward(m, d)
             dist, _ = c_leg_contacts(m, d)
             rows.append(dist.min(initial=np.inf))
-        rng = np.random.default_rng(0)  # the same poses for both
         depth[name] = np.array(rows)
     touching = depth["box"] < 0
     assert touching.sum() > 100  # random poses often cross the legs

@@ -94,7 +94,6 @@ def gens(name, start_lines):  # [(index in this call, seconds)], one per generat
     return per, [(i, r["seconds"]) for i, r in enumerate(new[::per]) if "seconds" in r]
 def first_time(i, lines):  # when run i had written `lines` metrics lines
     return next((t[0] for t in timeline if t[1 + i] >= lines), None)
-per0, g0 = gens(names[0], lines0[0])
 others_t = [first_time(i, lines0[i] + 1) for i in range(1, len(names))]
 together_from = max((t for t in others_t if t is not None), default=None)
 def split(i, per, g):  # together: began after all had started, ended before any stopped
@@ -114,7 +113,7 @@ print("| run | s per generation alone (generations) | together |")
 print("|---|---|---|")
 rates = {}
 for i, name in enumerate(names):
-    per, g = (per0, g0) if i == 0 else gens(name, lines0[i])
+    per, g = gens(name, lines0[i])
     alone, both = split(i, per, g)
     rates[name] = (alone, both)
     print(f"| {name} | {med(alone)} | {med(both)} |")

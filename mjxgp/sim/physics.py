@@ -19,6 +19,7 @@ import numpy as np
 from mjxgp.sim.cpg import CPGConfig, initial_z, leg_targets
 from mjxgp.sim.model import (
     DEFAULT_FIXED_ARMS,
+    FOOT_CAPSULES,
     RobotIndex,
     default_model,
     robot_index,
@@ -72,8 +73,9 @@ class SimConfig:
     capsule_feet: bool = dataclasses.field(
         default=False,
         metadata={
-            "help": "leg-leg contacts of each foot on 4 capsules inside its box instead of the "
-            "box (one batched capsule-capsule test in MJX instead of box-box and capsule-box)"
+            "help": f"leg-leg contacts of each foot on {FOOT_CAPSULES} capsules inside its box "
+            "instead of the box (one batched capsule-capsule test in MJX instead of box-box "
+            "and capsule-box)"
         },
     )
     # Newton factors an nv x nv Hessian every step; CG is cheaper per iteration, but at 1
