@@ -13,7 +13,10 @@ Measured in one run, on one machine, with one population:
 - transfer (issue 12): the population in MuJoCo C at the reference settings, unperturbed and
   in `transfer.k` held-out perturbed worlds (walk rate, forward distance, lateral drift);
 - robust_cost (issue 12, mjxgp.speedbench): seconds per batched evaluation at each k of
-  `robust_ks` perturbed worlds per individual, against k = 1 and the paper's path.
+  `robust_ks` perturbed worlds per individual, against k = 1 and the paper's path;
+- finished_worlds (issue 16, mjxgp.speedbench): the same evaluation with finished worlds
+  dropped from the physics (sim.compact_levels at each of `compact_levels_timed`) against
+  off, with the share of world-periods simulated and the outcomes' agreement.
 Prints a table with the ratios and writes everything to a JSON file.
 """
 
@@ -71,6 +74,8 @@ PARTS = (
     "profile",
     # issue 12 (mjxgp.speedbench)
     "robust_cost",
+    # issue 16 again: the whole evaluation, stopping finished worlds
+    "finished_worlds",
 )
 DEFAULT_PARTS = ("mjx", "c", "interpreter", "variation")
 
@@ -164,13 +169,22 @@ class BenchConfig:
     )
     compile_threads: int = dataclasses.field(
         default=0,
-        metadata={"help": "levers, robust_cost: executables compiled at once; 0: every CPU core"},
+        metadata={
+            "help": "levers, robust_cost, finished_worlds: executables compiled at once; 0: "
+            "every CPU core"
+        },
     )
     robust_ks: tuple[int, ...] = dataclasses.field(
         default=(1, 4, 8, 16),
         metadata={
             "help": "robust_cost: sim.robust.k values timed (population x stages x k worlds), "
             "with the paper's path (sim.robust off) in the same run"
+        },
+    )
+    compact_levels_timed: tuple[int, ...] = dataclasses.field(
+        default=(1, 2, 3),
+        metadata={
+            "help": "finished_worlds: sim.compact_levels values timed, with 0 (off) in the same run"
         },
     )
     offspring_rounds: tuple[int, ...] = dataclasses.field(
@@ -863,6 +877,8 @@ def run(cfg: BenchConfig) -> dict[str, Any]:
             out["profile"] = speedbench.bench_profile(cfg)
         elif part == "robust_cost":
             out["robust_cost"] = speedbench.bench_robust_cost(cfg, programs, horizon)
+        elif part == "finished_worlds":
+            out["finished_worlds"] = speedbench.bench_finished_worlds(cfg, programs, horizon)
     if "mjx" in out and "median_s" in out.get("c", {}):
         out["mjx_over_c"] = out["mjx"]["sim_seconds_per_s"] / out["c"]["sim_seconds_per_s"]
     return out

@@ -14,7 +14,9 @@ physics step's time goes, and what each speed lever buys and costs.
 - robust_cost (issue 12): the whole batched evaluation under sim.robust at each k of
   `robust_ks` (population x stages x k worlds) and on the paper's path, compiled first and
   timed in turn in each repeat, with the ratios to k = 1 and where the batch stops being
-  latency bound.
+  latency bound;
+- finished_worlds: the same whole evaluation with sim.compact_levels (finished worlds leave
+  the physics batch) at each of `compact_levels_timed` against off.
 """
 
 from __future__ import annotations
@@ -718,21 +720,27 @@ def robust_sims(cfg: Any) -> dict[str, SimConfig]:
     return sims
 
 
-def bench_robust_cost(
-    cfg: Any, programs: Any, horizon: float, make: Callable[..., Any] = make_evaluator
-) -> dict[str, Any]:
-    """Seconds per batched evaluation of the population (what a generation costs, less the
-    variation step's milliseconds) on `cfg.scenario` for `horizon` s: the paper's path and
-    sim.robust at each of `cfg.robust_ks`, every individual in the same worlds, drawn from
-    PRNGKey(cfg.seed) (the draw is in the timed call, as in training). Every evaluation is
-    compiled first (on `cfg.compile_threads` threads), called once, then timed in turn in
-    each of `cfg.repeats` rounds; medians. The worlds are counted from what each evaluation
-    returned. `make` builds the evaluator (make_evaluator's signature; a seam for tests)."""
-    say = _say("robust_cost")
+def timed_evaluations(
+    cfg: Any,
+    part: str,
+    programs: Any,
+    horizon: float,
+    sims: Mapping[str, SimConfig],
+    make: Callable[..., Any] = make_evaluator,
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any], float]:
+    """Each of `sims` as the whole batched evaluation of `programs` on `cfg.scenario` for
+    `horizon` s, compiled first (on `cfg.compile_threads` threads), called once, then timed
+    in turn in each of `cfg.repeats` rounds (a load change falls on all alike). Under
+    sim.robust every individual gets the worlds drawn from PRNGKey(cfg.seed), the draw in the
+    timed call as in training. Returns (rows by name: worlds counted from what the evaluation
+    returned, first call, buffers, medians and physics steps per second; the first call's
+    EvalResults; the compile seconds). `make` builds the evaluator (make_evaluator's
+    signature; a seam for tests)."""
+    say = _say(part)
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
     key = jax.random.PRNGKey(cfg.seed)
     lowered, args = {}, {}
-    for name, sim in robust_sims(cfg).items():
+    for name, sim in sims.items():
         say(f"lowering {name}")
         ev = make(sc, sim, gp=cfg.gp)
         args[name] = (programs, key) if sim.robust.enabled else (programs,)
@@ -743,16 +751,15 @@ def bench_robust_cost(
     compile_s = time.perf_counter() - t0
     say(f"compiled in {compile_s:.1f} s")
     rows: dict[str, dict[str, Any]] = {}
-    calls = {}
+    results, calls = {}, {}
     for name, exe in compiled.items():
         t1 = time.perf_counter()
-        r = jax.block_until_ready(exe(*args[name]))
+        results[name] = r = jax.device_get(jax.block_until_ready(exe(*args[name])))
         # [N, S] on the paper's path, [N, S, k] per world under sim.robust
         shape = (r.forward if r.worlds is None else r.worlds.forward).shape
         mem = exe.memory_analysis()
         rows[name] = {
             "setting": name,
-            "k": robust_k(name),
             "worlds": math.prod(shape),
             "world_shape": list(shape),
             "first_call_s": time.perf_counter() - t1,
@@ -763,7 +770,6 @@ def bench_robust_cost(
         calls[name] = lambda e=exe, a=args[name]: e(*a).fitness
         # a call cut off later still leaves this rough figure in the log
         say(f"{name}, {rows[name]['worlds']} worlds, first call {rows[name]['first_call_s']:.3f} s")
-    # in turn: a load change falls on every k alike
     times = interleaved(calls, cfg.repeats, say=say)
     steps = round(horizon / build_model(cfg.sim).opt.timestep)
     for name, ts in times.items():
@@ -773,17 +779,33 @@ def bench_robust_cost(
             min_s=min(ts),
             times_s=ts,
             physics_steps_per_s=rows[name]["worlds"] * steps / med,
-            over_off=med / statistics.median(times["off"]),
         )
+    return rows, results, compile_s
+
+
+def bench_robust_cost(
+    cfg: Any, programs: Any, horizon: float, make: Callable[..., Any] = make_evaluator
+) -> dict[str, Any]:
+    """Seconds per batched evaluation of the population (what a generation costs, less the
+    variation step's milliseconds) on the paper's path and under sim.robust at each of
+    `cfg.robust_ks` (timed_evaluations), with the ratios to k = 1 and to the paper's path and
+    where the batch stops being latency bound."""
+    rows, _, compile_s = timed_evaluations(
+        cfg, "robust_cost", programs, horizon, robust_sims(cfg), make
+    )
+    for name, row in rows.items():
+        row["k"] = robust_k(name)
+        row["over_off"] = row["median_s"] / rows["off"]["median_s"]
     base = "k=1" if "k=1" in rows else "off"
     for row in rows.values():
         row["over_k1"] = row["median_s"] / rows[base]["median_s"]
     up_to, end = latency_bound({r["k"]: r["over_k1"] for r in rows.values() if r["k"] is not None})
+    sc = SCENARIOS[cfg.scenario]
     return {
         "population": int(programs.ops.shape[0]),
         "stages": sc.n_stages,
         "horizon_s": horizon,
-        "physics_steps": steps,
+        "physics_steps": round(horizon / build_model(cfg.sim).opt.timestep),
         "baseline": base,
         "compile_s": compile_s,
         "latency_bound": LATENCY_BOUND,
@@ -791,6 +813,57 @@ def bench_robust_cost(
         "latency_bound_ends_at_k": end,
         "rows": list(rows.values()),
     }
+
+
+def bench_finished_worlds(
+    cfg: Any, programs: Any, horizon: float, make: Callable[..., Any] = make_evaluator
+) -> dict[str, Any]:
+    """sim.compact_levels (stop simulating finished worlds) at each of
+    `cfg.compact_levels_timed`, against 0 (off) in the same run (timed_evaluations): seconds
+    per batched evaluation, the share of world-periods the physics ran, and how far the
+    outcomes move from off's (the same falls and v_nan, the largest forward difference)."""
+    sims = {
+        f"levels={n}": dataclasses.replace(cfg.sim, compact_levels=n)
+        for n in dict.fromkeys((0, *cfg.compact_levels_timed))
+    }
+    rows, results, compile_s = timed_evaluations(
+        cfg, "finished_worlds", programs, horizon, sims, make
+    )
+    off = results["levels=0"]
+    for name, row in rows.items():
+        r = results[name]
+        row["levels"] = int(name.removeprefix("levels="))
+        row["over_off"] = row["median_s"] / rows["levels=0"]["median_s"]
+        row["simulated_share"] = 1.0 if r.simulated is None else float(r.simulated)
+        row["same_fall"] = float(np.mean(r.fell == off.fell))
+        row["same_invalid"] = float(np.mean(r.invalid == off.invalid))
+        row["max_forward_diff_m"] = float(np.max(np.abs(r.forward - off.forward)))
+    return {
+        "population": int(programs.ops.shape[0]),
+        "stages": SCENARIOS[cfg.scenario].n_stages,
+        "horizon_s": horizon,
+        "fell_share": float(np.mean(off.fell)),
+        "compile_s": compile_s,
+        "rows": list(rows.values()),
+    }
+
+
+def finished_worlds_table(res: dict[str, Any]) -> list[str]:
+    """bench_finished_worlds as table lines."""
+    lines = [
+        f"finished_worlds: population {res['population']}, {res['stages']} stage(s) of "
+        f"{res['horizon_s']} s, {100 * res['fell_share']:.0f} % of worlds fall; seconds per "
+        f"batched evaluation, medians; compile {res['compile_s']:.1f} s for all",
+        f"{'setting':<10} {'worlds':>7} {'median s':>9} {'x off':>6} {'simulated':>10} "
+        f"{'same fall':>10} {'same nan':>9} {'max dfwd m':>11}",
+    ]
+    for r in res["rows"]:
+        lines.append(
+            f"{r['setting']:<10} {r['worlds']:>7} {r['median_s']:>9.3f} {r['over_off']:>6.2f} "
+            f"{100 * r['simulated_share']:>9.1f}% {100 * r['same_fall']:>9.1f}% "
+            f"{100 * r['same_invalid']:>8.1f}% {r['max_forward_diff_m']:>11.4f}"
+        )
+    return lines
 
 
 def latency_bound(over: Mapping[int, float]) -> tuple[int | None, int | None]:
@@ -848,6 +921,8 @@ def check_settings(cfg: Any) -> None:
     ):
         if any(n < 1 for n in getattr(cfg, key)):
             raise ValueError(f"{key} must be >= 1 each, got {getattr(cfg, key)}")
+    if any(n < 0 for n in cfg.compact_levels_timed):
+        raise ValueError(f"compact_levels_timed must be >= 0 each, got {cfg.compact_levels_timed}")
     for key in ("compile_threads", "prepend_seeds"):
         if getattr(cfg, key) < 0:
             raise ValueError(f"{key} must be >= 0, got {getattr(cfg, key)}")
@@ -922,4 +997,6 @@ def tables(res: dict[str, Any]) -> list[str]:
         lines += profile_table(res["profile"])
     if "robust_cost" in res:
         lines += robust_cost_table(res["robust_cost"])
+    if "finished_worlds" in res:
+        lines += finished_worlds_table(res["finished_worlds"])
     return lines

@@ -206,3 +206,45 @@ def test_robust_cost_times_k_worlds_per_individual() -> None:
     assert speedbench.latency_bound({1: 1.0, 4: 1.5, 8: 1.1}) == (1, 4)
     assert speedbench.latency_bound({1: 1.0, 16: 1.2}) == (16, None)
     assert bench.main(["robust_ks=[0]"]) == 2
+
+
+def test_finished_worlds_times_each_level_against_off() -> None:
+    """finished_worlds builds one evaluation per sim.compact_levels value, 0 first, and tabulates
+    the share simulated and the outcomes' agreement with off (a fake evaluator, as above)."""
+    import jax.numpy as jnp
+
+    from mjxgp import speedbench
+    from mjxgp.gp import Programs
+    from mjxgp.sim.rollout import EvalResult
+
+    made = []
+
+    def make(sc, sim, gp):
+        levels = sim.compact_levels
+        made.append(levels)
+
+        @jax.jit
+        def evaluate(programs, key=None):
+            x = jnp.sum(programs.consts, axis=(1, 2))[:, None]
+            fell = (x > 40) if levels == 2 else (x > 0)  # level 2 agrees on the last only
+            share = None if levels == 0 else jnp.float32(1 / (1 + levels))
+            return EvalResult(
+                x[:, 0], x + 0.01 * levels, x, fell, jnp.zeros(3, bool), simulated=share
+            )
+
+        return evaluate
+
+    cfg = bench.BenchConfig(horizon_s=0.1, compact_levels_timed=(2, 0, 1), repeats=2)
+    programs = Programs(jnp.zeros((3, 4, 8), jnp.int32), jnp.ones((3, 4, 8)).at[2].set(2.0))
+    res = speedbench.bench_finished_worlds(cfg, programs, 0.1, make=make)
+    assert made == [0, 2, 1]
+    rows = {r["setting"]: r for r in res["rows"]}
+    assert rows["levels=0"]["over_off"] == 1.0 and rows["levels=0"]["simulated_share"] == 1.0
+    assert rows["levels=2"]["simulated_share"] == pytest.approx(1 / 3)
+    assert rows["levels=2"]["same_fall"] == pytest.approx(1 / 3)
+    assert rows["levels=1"]["same_fall"] == 1.0
+    assert rows["levels=1"]["max_forward_diff_m"] == pytest.approx(0.01, abs=1e-5)  # float32
+    lines = speedbench.tables({"finished_worlds": res})
+    assert [ln.split()[0] for ln in lines[2:]] == ["levels=0", "levels=2", "levels=1"]
+    assert lines[3].count("33.3%") == 2  # simulated, same fall
+    assert bench.main(["compact_levels_timed=[-1]"]) == 2

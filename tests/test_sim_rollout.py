@@ -23,7 +23,7 @@ from mjxgp.gp import GPConfig, init_population, lower, parse, parse_population
 from mjxgp.sim import SCENARIOS, TERRAINS, Scenario, SimConfig, gait, make_evaluator
 from mjxgp.sim.fitness import fitness
 from mjxgp.sim.reference import simulate_stage
-from mjxgp.sim.rollout import lowered_rhs
+from mjxgp.sim.rollout import capacities, lowered_rhs
 
 N = 8
 
@@ -229,3 +229,48 @@ def test_two_devices_equal_one(gp_programs, gp_all_terrains, tmp_path):
     )
     assert out.returncode == 0, out.stderr[-3000:]
     assert "SHARDED-OK" in out.stdout
+
+
+def test_capacities_halve_to_the_device_count_then_zero():
+    assert capacities(16, 0, 1) == [16, 0]
+    assert capacities(16, 2, 1) == [16, 8, 4, 0]
+    assert capacities(16, 9, 1) == [16, 8, 4, 2, 1, 0]
+    assert capacities(12, 2, 4) == [12, 8, 4, 0]  # whole shards per device
+    with pytest.raises(ValueError, match="compact_levels"):
+        SimConfig(compact_levels=-1)
+
+
+def test_compacting_finished_worlds_changes_no_outcome(
+    gp_programs, gp_all_terrains, all_terrains_evaluator
+):
+    """sim.compact_levels: the physics batch shrinks as worlds finish, and the outcomes are
+    those of the full batch (round-off aside: XLA vectorises another batch size differently).
+    On the 1 s stages no world falls, so the batch stays whole. With a 3 cm early stop, which
+    only individuals 3 and 6 reach (at different times on different terrains), populations
+    of them shrink it to half, and then to none when every world gets there; on the periods
+    that the full batch's record of each world's end gives."""
+    assert list(np.flatnonzero(gp_all_terrains.forward.min(axis=1) > 0.03)) == [3]
+    compacting = make_evaluator(ALL_TERRAINS, SimConfig(compact_levels=1))
+    early = dataclasses.replace(ALL_TERRAINS, max_forward_m=0.03)
+    pick = lambda rows: jax.tree.map(lambda a: a[np.array(rows)], gp_programs)  # noqa: E731
+    for scenario, programs, shares in (
+        (ALL_TERRAINS, gp_programs, (1.0, 1.0)),
+        (early, pick([3, 3, 3, 6, 6, 6, 0, 7]), (0.5, 0.95)),  # 12 worlds never finish
+        (early, pick([3, 3, 3, 3, 6, 6, 6, 6]), (0.1, 0.75)),
+    ):
+        full = jax.device_get(all_terrains_evaluator.on(scenario)(programs))
+        r = jax.device_get(compacting.on(scenario)(programs))
+        for f in ("fell", "invalid"):
+            np.testing.assert_array_equal(getattr(r, f), getattr(full, f), err_msg=f)
+        for f in ("forward", "lateral", "fitness"):
+            np.testing.assert_allclose(getattr(r, f), getattr(full, f), atol=1e-3, err_msg=f)
+        # live worlds before each period, from the full batch's record; capacities 48, 24, 0
+        active = full.trajectory.active.reshape(-1, full.trajectory.active.shape[-1])
+        live = [active.shape[0], *np.sum(active, axis=0)[:-1]]
+        sizes, level, simulated = capacities(active.shape[0], 1, 1), 0, 0
+        for n_live in live:
+            while level < len(sizes) - 1 and n_live <= sizes[level + 1]:
+                level += 1
+            simulated += sizes[level]
+        assert r.simulated == pytest.approx(simulated / active.size, rel=1e-6)
+        assert shares[0] <= r.simulated <= shares[1], r.simulated

@@ -9,8 +9,8 @@
 # skipped when BUDGET_S would be exceeded. PARTS picks a subset (default, in this order:
 # levers capsule_feet profile throughput levers_16k fidelity xla_flags), so the work can be
 # split over short calls: a call that the device pool takes back returns nothing, and a short
-# one loses less. One more part is run only when named: offspring, the cost of training's
-# offspring_redraws.
+# one loses less. More parts are run only when named: finished_worlds (and finished_worlds_4k),
+# the cost of stopping finished worlds; offspring, the cost of training's offspring_redraws.
 # Sizes can be shrunk for a CPU dry run (slow compiles), e.g.
 #   OUT=/tmp/o SMOKE=1 LEVERS=[cg] LIMIT_SCALE=10 BUDGET_S=3000 bash experiments/device/speed_issue16.sh
 set -uo pipefail
@@ -23,10 +23,10 @@ PY=${PY:-python3}
 device_card
 if [ "${SMOKE:-0}" = 1 ]; then  # tiny sizes: checks the commands, not the speed
   W2=[2]; W3=[3]; W23=[2,3]; CW=[2]; TW=[2]; PW=[2]; STEPS=3; POP=2; SEEDS=1; H=0.2; REP=1; OFF_POP=8
-  XLA_SETS=()
+  XLA_SETS=(); FW_POP=8; FW_POP_4K=16
 else
   W2=[500,4000]; W3=[16000]; W23=[500,4000,16000]; CW=[500,4000]; TW=[4096,16384,65536]; PW=[500,8000]; STEPS=100
-  POP=${FID_POP:-54}; SEEDS=10; H=30; REP=3; OFF_POP=500
+  POP=${FID_POP:-54}; SEEDS=10; H=30; REP=3; OFF_POP=500; FW_POP=500; FW_POP_4K=4000
   # the first, no flags, is the same-call baseline (levers may have run in another call)
   XLA_SETS=("" --xla_gpu_enable_command_buffer=
     --xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL)
@@ -76,6 +76,14 @@ for flags in "${XLA_SETS[@]}"; do
   XLA_FLAGS=$flags part "xla_flags_$i" 110 90 parts=[levers] levers=[default] lever_worlds="$W2" \
     lever_c_worlds=[] physics_steps=$STEPS repeats=$REP
 done
+
+# Not in the default PARTS: stopping finished worlds (sim.compact_levels, BENCHMARKS.md
+# "Finished worlds"), the whole evaluation of a random population (gen 0: about half falls)
+# at two batch sizes, off and 2 levels compiled together.
+part finished_worlds 300 200 parts=[finished_worlds] population=$FW_POP horizon_s=$H \
+  compact_levels_timed=[2] repeats=$REP
+part finished_worlds_4k 300 200 parts=[finished_worlds] population=$FW_POP_4K horizon_s=$H \
+  compact_levels_timed=[2] repeats=$REP
 
 # not issue 16's, and not in the default PARTS: the GPU cost of one offspring_redraws round
 # (BENCHMARKS.md, "Feasible offspring"), on the flat run's newest checkpoint (generation 100;

@@ -108,6 +108,18 @@ class SimConfig:
             "help": "lax.scan unroll of the physics substeps of a control period (speed only)"
         },
     )
+    # Under vmap a finished world costs as much as a live one; only a smaller batch saves
+    # work. Off until its GPU time and fidelity are measured (BENCHMARKS.md, "Finished worlds").
+    compact_levels: int = dataclasses.field(
+        default=0,
+        metadata={
+            "help": "stop simulating finished worlds (fallen, blown up or at the stage's "
+            "early stop): the physics batch halves, up to this many times, whenever the live "
+            "worlds fit in half of it, and stops when none is left. The programs of finished "
+            "worlds run on (v_nan still counts), controller 2's reading the sensors of the "
+            "period its world finished. Each level compiles its own copy of the step; 0: off"
+        },
+    )
     fall_height: float = dataclasses.field(
         default=0.2,
         metadata={
@@ -127,6 +139,8 @@ class SimConfig:
         dt = self.timestep
         if self.substep_unroll < 1:
             raise ValueError(f"sim.substep_unroll must be >= 1, got {self.substep_unroll}")
+        if self.compact_levels < 0:
+            raise ValueError(f"sim.compact_levels must be >= 0 (0: off), got {self.compact_levels}")
         if dt is not None and not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"sim.timestep must be a positive number of seconds, got {dt}")
         for name in ("iterations", "ls_iterations"):  # MuJoCo's solver needs one at least

@@ -105,6 +105,7 @@ class EvalResult:
     invalid: jax.Array  # bool[N] v_nan: impossible joint position or non-finite state
     trajectory: Trajectory | None = None
     worlds: Worlds | None = None
+    simulated: jax.Array | None = None  # f32[]: share of world-periods simulated (compacting)
 
 
 @jax.tree_util.register_dataclass
@@ -605,6 +606,8 @@ def make_evaluator(
     pl = make_plant(sim, feedback, record, rhs)
     devices = list(devices) if devices is not None else jax.local_devices()
     build = robust_evaluator if robust.enabled else nominal_evaluator
+    if sim.compact_levels and not robust.enabled and not record:
+        build = functools.partial(compacting_evaluator, levels=sim.compact_levels)
     core = build(
         pl,
         sim.cpg.periods(scenario.duration_s),
@@ -647,6 +650,134 @@ def nominal_evaluator(
 
         w, rec = jax.lax.scan(body, shard(world), jnp.arange(steps))
         return nominal_result(w, rec, n_real, stages, pl.record)
+
+    return evaluate
+
+
+def capacities(n_worlds: int, levels: int, n_devices: int) -> list[int]:
+    """The physics batch sizes of compacting_evaluator: all worlds, then halved `levels`
+    times (rounded up to a multiple of the device count, no smaller than it), then 0."""
+    sizes = [n_worlds]
+    for _ in range(levels):
+        half = -(-sizes[-1] // 2 // n_devices) * n_devices
+        if half < n_devices or half >= sizes[-1]:
+            break
+        sizes.append(half)
+    return [*sizes, 0]
+
+
+def compacting_evaluator(
+    pl: Plant,
+    steps: int,
+    n_stages: int,
+    prepare: Callable[[Any], Any] | None,
+    shard: Callable[[Any], Any],
+    n_devices: int,
+    levels: int,
+) -> Callable[..., EvalResult]:
+    """nominal_evaluator that stops simulating finished worlds (sim.compact_levels).
+
+    The programs run every period on all worlds [N, S]; the physics runs on `slots`, a batch
+    of the worlds' flat indices (n * S + s) that holds every live one. Whenever the live
+    worlds fit in the next, smaller capacity (capacities), the slots are compacted to them,
+    live first; past the last capacity, 0, only the programs run. A finished world's
+    displacement and fall are frozen as in nominal_evaluator; what differs is that its
+    physics after the end counts for nothing (nominal_evaluator's v_nan also counts a
+    blow-up after a fall) and that controller 2's programs read the sensors of the period
+    the world finished."""
+    cpg = pl.sim.cpg
+    programs = jax.vmap(  # over individuals, then stages
+        jax.vmap(
+            lambda p, z, k, x: controller_step(pl.rhs, p, z, k, x, pl.leg_range, cpg),
+            in_axes=(None, 0, None, 0),
+        ),
+        in_axes=(0, 0, None, 0),
+    )
+
+    def physics(d, d0, terrain, max_forward, w, q):
+        """One period of one slot's world (end_period's v_nan from the physics only)."""
+        d = d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))
+        d, _ = substeps(pl, d, terrain)
+        w = end_period(pl, d, d0, w, w.z, jnp.bool_(False), terrain, max_forward)
+        return w, read_sensors(pl, w.data)
+
+    over_slots = jax.vmap(physics, in_axes=(0, 0, 0, None, 0, 0))
+
+    @jax.jit
+    def evaluate(params: Any, stages: Stages, key: Any = None) -> EvalResult:
+        del key  # one deterministic world per individual and stage
+        n_real = jax.tree.leaves(params)[0].shape[0]
+        params = pad_individuals(params, n_devices)
+        n = jax.tree.leaves(params)[0].shape[0]
+        params = shard(params if prepare is None else prepare(params))
+        b = n * n_stages
+        flat = lambda a: a.reshape(b, *a.shape[2:])  # noqa: E731  [N, S, ...] -> [B, ...]
+        w = fresh_worlds(stages.start, (n, n_stages), cpg, per_stage=True)
+        start = jax.tree.map(flat, w.data)  # [B, ...] each world's start state
+        # the worlds' state outside the physics, [B, ...]; `data` is the slots' [C, ...]
+        full = dataclasses.replace(jax.tree.map(flat, w), data=None)
+        sensors = jax.vmap(functools.partial(read_sensors, pl))(start)
+        slots = jnp.arange(b)
+        data, d0 = start, start
+        terrains = jnp.tile(stages.terrains, n)  # [B] world n * S + s is on stage s's terrain
+
+        def period(carry):
+            k, full, sensors, slots, data, d0 = carry
+            z, q, bad = programs(
+                params, full.z.reshape(n, n_stages, 2, 4), k, sensors.reshape(n, n_stages, -1)
+            )
+            full = dataclasses.replace(full, z=flat(z), invalid=full.invalid | flat(bad))
+            if slots.shape[0]:
+                live = ~full.done[slots]
+                at = lambda a: a[slots]  # noqa: E731
+                w, seen = over_slots(
+                    data,
+                    d0,
+                    terrains[slots],
+                    stages.max_forward,
+                    dataclasses.replace(jax.tree.map(at, full), data=data),
+                    flat(q)[slots],
+                )
+                keep = lambda new, old: jnp.where(  # noqa: E731
+                    live.reshape(-1, *[1] * (new.ndim - 1)), new, old[slots]
+                )
+                full = dataclasses.replace(
+                    full,
+                    disp=full.disp.at[slots].set(keep(w.disp, full.disp)),
+                    done=full.done.at[slots].set(keep(w.done, full.done)),
+                    fell=full.fell.at[slots].set(keep(w.fell, full.fell)),
+                    invalid=full.invalid.at[slots].set(keep(w.invalid, full.invalid)),
+                )
+                sensors = sensors.at[slots].set(keep(seen, sensors))
+                data = shard(w.data)
+            return k + 1, full, sensors, slots, data, d0
+
+        def compact(carry, size: int):
+            """The slots cut to `size`, their live worlds first (all of them fit)."""
+            k, full, sensors, slots, data, d0 = carry
+            keep = jnp.argsort(full.done[slots], stable=True)[:size]
+            pick = lambda a: shard(a[keep])  # noqa: E731
+            return k, full, sensors, slots[keep], jax.tree.map(pick, data), jax.tree.map(pick, d0)
+
+        def until_fits(smaller: int | None):
+            """The loop's condition at a capacity: periods left, and the live worlds not yet
+            within the `smaller` one (None: the last)."""
+            if smaller is None:
+                return lambda carry: carry[0] < steps
+            return lambda carry: (carry[0] < steps) & (jnp.sum(~carry[1].done) > smaller)
+
+        carry = (jnp.int32(0), full, sensors, slots, data, d0)
+        sizes = capacities(b, levels, n_devices)
+        simulated = jnp.float32(0.0)  # world-periods the physics ran
+        for size, smaller in zip(sizes, [*sizes[1:], None], strict=True):
+            if size < carry[3].shape[0]:
+                carry = compact(carry, size)
+            began = carry[0]
+            carry = jax.lax.while_loop(until_fits(smaller), period, carry)
+            simulated += size * (carry[0] - began).astype(jnp.float32)
+        shaped = jax.tree.map(lambda a: a.reshape(n, n_stages, *a.shape[1:]), carry[1])
+        result = nominal_result(shaped, None, n_real, stages, False)
+        return dataclasses.replace(result, simulated=simulated / (b * steps))
 
     return evaluate
 
