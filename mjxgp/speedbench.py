@@ -53,6 +53,7 @@ AS_IS: Mapping[str, Any] = {
     "ls_iterations": 5,
     "disable": (),
     "sensors_each_substep": True,
+    "compact_levels": 0,
 }
 # One lever each: SimConfig fields over AS_IS. Combined as "a+b"; "lsN" sets ls_iterations N;
 # "default" is the benchmark's `sim` as configured (the adopted defaults).
@@ -66,6 +67,9 @@ LEVERS: Mapping[str, Mapping[str, Any]] = {
     "no_limits": {"disable": ("limit",)},
     # the sensors computed only in a control period's last physics step, the one read
     "sensors_once": {"sensors_each_substep": False},
+    # finished worlds leave the physics batch: a lever of the evaluation loop, not of the
+    # step, so `levers` (physics only) times it as as_is; its time is finished_worlds'
+    "compact2": {"compact_levels": 2},
 }
 # A lever passes the fidelity check when, against the accurate reference and over the same
 # individuals, it is no worse than as_is by more than: 5 points of same-fall share (one
@@ -821,7 +825,9 @@ def bench_finished_worlds(
     """sim.compact_levels (stop simulating finished worlds) at each of
     `cfg.compact_levels_timed`, against 0 (off) in the same run (timed_evaluations): seconds
     per batched evaluation, the share of world-periods the physics ran, and how far the
-    outcomes move from off's (the same falls and v_nan, the largest forward difference)."""
+    outcomes move from off's (the same falls and v_nan; the forward differences: largest,
+    median, share over 1 cm). Another batch size is another vectorisation of the same
+    arithmetic, so float32 round-off differs, and a gait can grow it (as sharding does)."""
     sims = {
         f"levels={n}": dataclasses.replace(cfg.sim, compact_levels=n)
         for n in dict.fromkeys((0, *cfg.compact_levels_timed))
@@ -837,7 +843,10 @@ def bench_finished_worlds(
         row["simulated_share"] = 1.0 if r.simulated is None else float(r.simulated)
         row["same_fall"] = float(np.mean(r.fell == off.fell))
         row["same_invalid"] = float(np.mean(r.invalid == off.invalid))
-        row["max_forward_diff_m"] = float(np.max(np.abs(r.forward - off.forward)))
+        diff = np.abs(r.forward - off.forward)
+        row["max_forward_diff_m"] = float(np.max(diff))
+        row["median_forward_diff_m"] = float(np.median(diff))
+        row["over_1cm"] = float(np.mean(diff > 0.01))
     return {
         "population": int(programs.ops.shape[0]),
         "stages": SCENARIOS[cfg.scenario].n_stages,
@@ -855,13 +864,14 @@ def finished_worlds_table(res: dict[str, Any]) -> list[str]:
         f"{res['horizon_s']} s, {100 * res['fell_share']:.0f} % of worlds fall; seconds per "
         f"batched evaluation, medians; compile {res['compile_s']:.1f} s for all",
         f"{'setting':<10} {'worlds':>7} {'median s':>9} {'x off':>6} {'simulated':>10} "
-        f"{'same fall':>10} {'same nan':>9} {'max dfwd m':>11}",
+        f"{'same fall':>10} {'same nan':>9} {'max dfwd m':>11} {'dfwd > 1 cm':>12}",
     ]
     for r in res["rows"]:
         lines.append(
             f"{r['setting']:<10} {r['worlds']:>7} {r['median_s']:>9.3f} {r['over_off']:>6.2f} "
             f"{100 * r['simulated_share']:>9.1f}% {100 * r['same_fall']:>9.1f}% "
-            f"{100 * r['same_invalid']:>8.1f}% {r['max_forward_diff_m']:>11.4f}"
+            f"{100 * r['same_invalid']:>8.1f}% {r['max_forward_diff_m']:>11.4f} "
+            f"{100 * r['over_1cm']:>11.1f}%"
         )
     return lines
 

@@ -247,4 +247,5 @@ def test_finished_worlds_times_each_level_against_off() -> None:
     lines = speedbench.tables({"finished_worlds": res})
     assert [ln.split()[0] for ln in lines[2:]] == ["levels=0", "levels=2", "levels=1"]
     assert lines[3].count("33.3%") == 2  # simulated, same fall
+    assert rows["levels=2"]["over_1cm"] == 1.0 and rows["levels=0"]["over_1cm"] == 0.0
     assert bench.main(["compact_levels_timed=[-1]"]) == 2
