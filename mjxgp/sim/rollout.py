@@ -300,18 +300,30 @@ def sense_before_integration(mx: mjx.Model, d: mjx.Data, before: tuple[jax.Array
     return with_integrated_state(sensed, integrated_state(d))
 
 
-def read_sensors(pl: Plant, d: mjx.Data, noise: tuple | None = None) -> jax.Array:
-    """The controller's normalised sensor vector; `noise` = (accel noise, gyro noise,
-    Perturbation) adds sim.robust's sensor noise."""
+def raw_sensors(pl: Plant, d: mjx.Data) -> jax.Array:
+    """f32[8] what the controller's sensors read, unscaled: accel (m/s^2), gyro (rad/s),
+    touch (N) of the (left, right) foot."""
     idx = pl.idx
     accel = d.sensordata[idx.accel_adr : idx.accel_adr + 3]
     gyro = d.sensordata[idx.gyro_adr : idx.gyro_adr + 3]
+    return jnp.concatenate([accel, gyro, d.sensordata[idx.touch_adr]])
+
+
+def sensors_from(pl: Plant, raw: jax.Array, noise: tuple | None = None) -> jax.Array:
+    """The controller's normalised sensor vector from raw_sensors; `noise` = (accel noise,
+    gyro noise, Perturbation) adds sim.robust's sensor noise."""
+    accel, gyro, touch = raw[:3], raw[3:6], raw[6:]
     if noise is not None:
         accel_noise, gyro_noise, p = noise
         accel = add_noise(accel, accel_noise, p.noise[0])
         gyro = add_noise(gyro, gyro_noise, p.noise[1])
-    sensors = normalise_sensors(accel, gyro, d.sensordata[idx.touch_adr], pl.sim.cpg)
+    sensors = normalise_sensors(accel, gyro, touch, pl.sim.cpg)
     return sensors if pl.feedback else jnp.zeros_like(sensors)
+
+
+def read_sensors(pl: Plant, d: mjx.Data, noise: tuple | None = None) -> jax.Array:
+    """The controller's normalised sensor vector (sensors_from of raw_sensors)."""
+    return sensors_from(pl, raw_sensors(pl, d), noise)
 
 
 def end_period(
@@ -379,15 +391,23 @@ def control_period(
     return w, (period_record(pl, w, inputs, stats) if pl.record else None)
 
 
-def robust_period(
-    pl: Plant, params, terrain, max_forward, model: mjx.Model, w: _World, k, p: Perturbation
-) -> tuple[_World, None]:
-    """control_period in a perturbed world (mjxgp.sim.randomise gives the semantics)."""
-    cpg = pl.sim.cpg
+def robust_programs(
+    pl: Plant, params, z: jax.Array, k, raw: jax.Array, p: Perturbation
+) -> tuple[jax.Array, ...]:
+    """The controller's half of robust_period: (z, q, bad, arrival) from the raw_sensors
+    `raw` read at the period's start, with the period's noise and command delay drawn."""
     arrival, accel_noise, gyro_noise = period_draws(p, k, pl.m.opt.timestep, pl.n_sub)
-    sensors = read_sensors(pl, w.data, (accel_noise, gyro_noise, p))
-    z, q, bad = controller_step(pl.rhs, params, w.z, k, sensors, pl.leg_range, cpg)
-    d = w.data.replace(qvel=kick(w.data.qvel, p, k))
+    sensors = sensors_from(pl, raw, (accel_noise, gyro_noise, p))
+    z, q, bad = controller_step(pl.rhs, params, z, k, sensors, pl.leg_range, pl.sim.cpg)
+    return z, q, bad, arrival
+
+
+def robust_physics(
+    pl: Plant, terrain, model: mjx.Model, d: mjx.Data, q, arrival, k, p: Perturbation
+) -> mjx.Data:
+    """The physics' half of robust_period: the push, the command arriving `arrival` physics
+    steps into the period, the substeps in the world's own model."""
+    d = d.replace(qvel=kick(d.qvel, p, k))
 
     def command(dd: mjx.Data, i: jax.Array) -> mjx.Data:
         # the new command reaches the servos `arrival` physics steps into the period
@@ -398,7 +418,15 @@ def robust_period(
     if pl.mx_quiet is not pl.mx:
         quiet = model.replace(opt=model.opt.replace(disableflags=pl.mx_quiet.opt.disableflags))
     d, _ = substeps(pl, d, terrain, command, (model, quiet))
-    d = d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))  # arrived by the period's end
+    return d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))  # arrived by the period's end
+
+
+def robust_period(
+    pl: Plant, params, terrain, max_forward, model: mjx.Model, w: _World, k, p: Perturbation
+) -> tuple[_World, None]:
+    """control_period in a perturbed world (mjxgp.sim.randomise gives the semantics)."""
+    z, q, bad, arrival = robust_programs(pl, params, w.z, k, raw_sensors(pl, w.data), p)
+    d = robust_physics(pl, terrain, model, w.data, q, arrival, k, p)
     return end_period(pl, d, w.start, w, z, bad, terrain, max_forward), None
 
 
@@ -608,6 +636,7 @@ def make_evaluator(
     build = robust_evaluator if robust.enabled else nominal_evaluator
     if sim.compact_levels and not robust.enabled and not record:
         build = functools.partial(compacting_evaluator, levels=sim.compact_levels)
+    # (robust_evaluator reads sim.compact_levels itself; recording replays every world whole)
     core = build(
         pl,
         sim.cpg.periods(scenario.duration_s),
@@ -666,6 +695,95 @@ def capacities(n_worlds: int, levels: int, n_devices: int) -> list[int]:
     return [*sizes, 0]
 
 
+def compacted_loop(
+    steps: int,
+    sizes: list[int],
+    shard: Callable[[Any], Any],
+    full: _World,
+    raw: jax.Array,
+    fixed: Any,
+    d0: mjx.Data,
+    programs: Callable[..., tuple],
+    physics: Callable[..., tuple[_World, jax.Array]],
+) -> tuple[_World, jax.Array]:
+    """The period loop of a compacting evaluation (sim.compact_levels) over B flat worlds.
+
+    `full` holds every world's state outside the physics ([B, ...], no data) and `raw` its
+    raw_sensors as last read. The physics runs on `slots`, world indices holding every live
+    one, with `fixed` (what a world's physics reads besides its state, [B, ...]) and its
+    state and start `d0` gathered for them. Each period `programs(k, z, raw)` gives
+    (z, q, bad, extra) for all worlds, and `physics(fixed, d, d0, w, q, extra, k)` the
+    slots' worlds and raw sensors after it; what a finished world's slot gives is dropped.
+    The slots go through the capacities `sizes` (the last 0: no physics), moving on as soon
+    as the live worlds fit the next. Returns (`full` at the end, the share of world-periods
+    the physics ran)."""
+    on_slots = jax.vmap(physics, in_axes=(0, 0, 0, 0, 0, 0, None))
+    b = full.done.shape[0]
+
+    def period(carry):
+        k, full, raw, slots, data, starts, inputs = carry
+        z, q, bad, extra = programs(k, full.z, raw)
+        full = dataclasses.replace(full, z=z, invalid=full.invalid | bad)
+        if slots.shape[0]:
+            at = lambda a: a[slots]  # noqa: E731
+            live = ~full.done[slots]
+            w, seen = on_slots(
+                inputs,
+                data,
+                starts,
+                dataclasses.replace(jax.tree.map(at, full), data=data),
+                q[slots],
+                jax.tree.map(at, extra),
+                k,
+            )
+            keep = lambda new, old: jnp.where(  # noqa: E731
+                live.reshape(-1, *[1] * (new.ndim - 1)), new, old[slots]
+            )
+            full = dataclasses.replace(
+                full,
+                **{
+                    f: getattr(full, f).at[slots].set(keep(getattr(w, f), getattr(full, f)))
+                    for f in ("disp", "done", "fell", "invalid")
+                },
+            )
+            raw = raw.at[slots].set(keep(seen, raw))
+            data = shard(w.data)
+        return k + 1, full, raw, slots, data, starts, inputs
+
+    def until_fits(smaller: int | None):
+        """The loop's condition at a capacity: periods left, and the live worlds not yet
+        within the `smaller` one (None: the last)."""
+        if smaller is None:
+            return lambda carry: carry[0] < steps
+        return lambda carry: (carry[0] < steps) & (jnp.sum(~carry[1].done) > smaller)
+
+    def compact(carry, size: int):
+        """The slots cut to `size`, their live worlds first (all of them fit)."""
+        k, full, raw, slots, data, starts, inputs = carry
+        keep = jnp.argsort(full.done[slots], stable=True)[:size]
+        pick = lambda a: shard(a[keep])  # noqa: E731
+        per_slot = jax.tree.map(pick, (data, starts, inputs))
+        return k, full, raw, slots[keep], *per_slot
+
+    carry = (jnp.int32(0), full, raw, jnp.arange(b), d0, d0, fixed)
+    simulated = jnp.float32(0.0)  # world-periods the physics ran
+    for size, smaller in zip(sizes, [*sizes[1:], None], strict=True):
+        if size < carry[3].shape[0]:
+            carry = compact(carry, size)
+        began = carry[0]
+        carry = jax.lax.while_loop(until_fits(smaller), period, carry)
+        simulated += size * (carry[0] - began).astype(jnp.float32)
+    return carry[1], simulated / (b * steps)
+
+
+def flat_worlds(w: _World, batch: int) -> tuple[_World, mjx.Data]:
+    """(`w` [*shape, ...] flattened to [batch, ...] without its data, its data flattened)."""
+    flat = lambda a: a.reshape(batch, *a.shape[w.done.ndim :])  # noqa: E731
+    return dataclasses.replace(jax.tree.map(flat, w), data=None, start=None), jax.tree.map(
+        flat, w.data
+    )
+
+
 def compacting_evaluator(
     pl: Plant,
     steps: int,
@@ -675,33 +793,22 @@ def compacting_evaluator(
     n_devices: int,
     levels: int,
 ) -> Callable[..., EvalResult]:
-    """nominal_evaluator that stops simulating finished worlds (sim.compact_levels).
-
-    The programs run every period on all worlds [N, S]; the physics runs on `slots`, a batch
-    of the worlds' flat indices (n * S + s) that holds every live one. Whenever the live
-    worlds fit in the next, smaller capacity (capacities), the slots are compacted to them,
-    live first; past the last capacity, 0, only the programs run. A finished world's
-    displacement and fall are frozen as in nominal_evaluator; what differs is that its
-    physics after the end counts for nothing (nominal_evaluator's v_nan also counts a
-    blow-up after a fall) and that controller 2's programs read the sensors of the period
-    the world finished."""
+    """nominal_evaluator that stops simulating finished worlds (sim.compact_levels,
+    compacted_loop): the programs run every period on all worlds [N, S], the physics on
+    slots holding the live ones. A finished world's displacement and fall are frozen as in
+    nominal_evaluator; what differs is that its physics after the end counts for nothing
+    (nominal_evaluator's v_nan also counts a blow-up after a fall) and that controller 2's
+    programs read the sensors of the period the world finished."""
     cpg = pl.sim.cpg
-    programs = jax.vmap(  # over individuals, then stages
+    over_worlds = jax.vmap(  # over individuals, then stages
         jax.vmap(
-            lambda p, z, k, x: controller_step(pl.rhs, p, z, k, x, pl.leg_range, cpg),
+            lambda p, z, k, raw: controller_step(
+                pl.rhs, p, z, k, sensors_from(pl, raw), pl.leg_range, cpg
+            ),
             in_axes=(None, 0, None, 0),
         ),
         in_axes=(0, 0, None, 0),
     )
-
-    def physics(d, d0, terrain, max_forward, w, q):
-        """One period of one slot's world (end_period's v_nan from the physics only)."""
-        d = d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))
-        d, _ = substeps(pl, d, terrain)
-        w = end_period(pl, d, d0, w, w.z, jnp.bool_(False), terrain, max_forward)
-        return w, read_sensors(pl, w.data)
-
-    over_slots = jax.vmap(physics, in_axes=(0, 0, 0, None, 0, 0))
 
     @jax.jit
     def evaluate(params: Any, stages: Stages, key: Any = None) -> EvalResult:
@@ -711,73 +818,30 @@ def compacting_evaluator(
         n = jax.tree.leaves(params)[0].shape[0]
         params = shard(params if prepare is None else prepare(params))
         b = n * n_stages
-        flat = lambda a: a.reshape(b, *a.shape[2:])  # noqa: E731  [N, S, ...] -> [B, ...]
-        w = fresh_worlds(stages.start, (n, n_stages), cpg, per_stage=True)
-        start = jax.tree.map(flat, w.data)  # [B, ...] each world's start state
-        # the worlds' state outside the physics, [B, ...]; `data` is the slots' [C, ...]
-        full = dataclasses.replace(jax.tree.map(flat, w), data=None)
-        sensors = jax.vmap(functools.partial(read_sensors, pl))(start)
-        slots = jnp.arange(b)
-        data, d0 = start, start
-        terrains = jnp.tile(stages.terrains, n)  # [B] world n * S + s is on stage s's terrain
 
-        def period(carry):
-            k, full, sensors, slots, data, d0 = carry
-            z, q, bad = programs(
-                params, full.z.reshape(n, n_stages, 2, 4), k, sensors.reshape(n, n_stages, -1)
-            )
-            full = dataclasses.replace(full, z=flat(z), invalid=full.invalid | flat(bad))
-            if slots.shape[0]:
-                live = ~full.done[slots]
-                at = lambda a: a[slots]  # noqa: E731
-                w, seen = over_slots(
-                    data,
-                    d0,
-                    terrains[slots],
-                    stages.max_forward,
-                    dataclasses.replace(jax.tree.map(at, full), data=data),
-                    flat(q)[slots],
-                )
-                keep = lambda new, old: jnp.where(  # noqa: E731
-                    live.reshape(-1, *[1] * (new.ndim - 1)), new, old[slots]
-                )
-                full = dataclasses.replace(
-                    full,
-                    disp=full.disp.at[slots].set(keep(w.disp, full.disp)),
-                    done=full.done.at[slots].set(keep(w.done, full.done)),
-                    fell=full.fell.at[slots].set(keep(w.fell, full.fell)),
-                    invalid=full.invalid.at[slots].set(keep(w.invalid, full.invalid)),
-                )
-                sensors = sensors.at[slots].set(keep(seen, sensors))
-                data = shard(w.data)
-            return k + 1, full, sensors, slots, data, d0
+        def physics(terrain, d, d0, w, q, _, k):
+            """One period of one slot's world (end_period's v_nan from the physics only)."""
+            d = d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))
+            d, _ = substeps(pl, d, terrain)
+            w = end_period(pl, d, d0, w, w.z, jnp.bool_(False), terrain, stages.max_forward)
+            return w, raw_sensors(pl, w.data)
 
-        def compact(carry, size: int):
-            """The slots cut to `size`, their live worlds first (all of them fit)."""
-            k, full, sensors, slots, data, d0 = carry
-            keep = jnp.argsort(full.done[slots], stable=True)[:size]
-            pick = lambda a: shard(a[keep])  # noqa: E731
-            return k, full, sensors, slots[keep], jax.tree.map(pick, data), jax.tree.map(pick, d0)
+        full, start = flat_worlds(fresh_worlds(stages.start, (n, n_stages), cpg, True), b)
 
-        def until_fits(smaller: int | None):
-            """The loop's condition at a capacity: periods left, and the live worlds not yet
-            within the `smaller` one (None: the last)."""
-            if smaller is None:
-                return lambda carry: carry[0] < steps
-            return lambda carry: (carry[0] < steps) & (jnp.sum(~carry[1].done) > smaller)
+        def programs(k, z, raw):
+            shaped = lambda a: a.reshape(n, n_stages, *a.shape[1:])  # noqa: E731
+            z, q, bad = over_worlds(params, shaped(z), k, shaped(raw))
+            return z.reshape(b, 2, 4), q.reshape(b, 2, 6), bad.reshape(b), None
 
-        carry = (jnp.int32(0), full, sensors, slots, data, d0)
+        raw = jax.vmap(functools.partial(raw_sensors, pl))(start)
+        terrains = jnp.tile(stages.terrains, n)  # world n * S + s is on stage s's terrain
         sizes = capacities(b, levels, n_devices)
-        simulated = jnp.float32(0.0)  # world-periods the physics ran
-        for size, smaller in zip(sizes, [*sizes[1:], None], strict=True):
-            if size < carry[3].shape[0]:
-                carry = compact(carry, size)
-            began = carry[0]
-            carry = jax.lax.while_loop(until_fits(smaller), period, carry)
-            simulated += size * (carry[0] - began).astype(jnp.float32)
-        shaped = jax.tree.map(lambda a: a.reshape(n, n_stages, *a.shape[1:]), carry[1])
+        full, simulated = compacted_loop(
+            steps, sizes, shard, full, raw, terrains, start, programs, physics
+        )
+        shaped = jax.tree.map(lambda a: a.reshape(n, n_stages, *a.shape[1:]), full)
         result = nominal_result(shaped, None, n_real, stages, False)
-        return dataclasses.replace(result, simulated=simulated / (b * steps))
+        return dataclasses.replace(result, simulated=simulated)
 
     return evaluate
 
@@ -806,6 +870,39 @@ def robust_evaluator(
     )
     per_world = jax.vmap(jax.vmap(jax.vmap(lambda p: model_fields(jnp, base, p, nom))))
 
+    levels = pl.sim.compact_levels
+    over_programs = jax.vmap(  # individuals, stages, worlds
+        jax.vmap(
+            jax.vmap(functools.partial(robust_programs, pl), in_axes=(None, 0, None, 0, 0)),
+            in_axes=(None, 0, None, 0, 0),
+        ),
+        in_axes=(0, 0, None, 0, 0),
+    )
+
+    def compacted_robust(params, pert, stages, model, world, n):
+        """The worlds [N, S, k] through compacted_loop (sim.compact_levels), flattened."""
+        b = n * s * k
+        flat = lambda a: a.reshape(b, *a.shape[3:])  # noqa: E731
+        full, start = flat_worlds(world, b)
+        fields = jax.tree.map(flat, {f: getattr(model, f) for f in MODEL_FIELDS})
+        terrains = jnp.broadcast_to(stages.terrains[None, :, None], (n, s, k)).reshape(b)
+
+        def programs(t, z, raw):
+            shaped = lambda a: a.reshape(n, s, k, *a.shape[1:])  # noqa: E731
+            z, q, bad, arrival = over_programs(params, shaped(z), t, shaped(raw), pert)
+            return z.reshape(b, 2, 4), q.reshape(b, 2, 6), bad.reshape(b), arrival.reshape(b)
+
+        def physics(inputs, d, d0, w, q, arrival, t):
+            terrain, own, p = inputs
+            d = robust_physics(pl, terrain, mx.tree_replace(own), d, q, arrival, t, p)
+            w = end_period(pl, d, d0, w, w.z, jnp.bool_(False), terrain, stages.max_forward)
+            return w, raw_sensors(pl, w.data)
+
+        raw = jax.vmap(functools.partial(raw_sensors, pl))(start)
+        sizes = capacities(b, levels, n_devices)
+        inputs = (terrains, fields, jax.tree.map(flat, pert))
+        return compacted_loop(steps, sizes, shard, full, raw, inputs, start, programs, physics)
+
     @jax.jit
     def draw(keys: jax.Array) -> Perturbation:
         return draw_worlds(keys, s, robust, nom, cpg.control_dt, steps)
@@ -831,6 +928,11 @@ def robust_evaluator(
         model = mx.tree_replace(shard(per_world(pert)))
         d0 = shard(starts(model, stages.start, pert.pose, stages.terrains))
         world = fresh_worlds(d0, (n, s, k), cpg, per_stage=False)
+        if levels:
+            full, simulated = compacted_robust(params, pert, stages, model, world, n)
+            shaped = jax.tree.map(lambda a: a.reshape(n, s, k, *a.shape[1:]), full)
+            result = robust_result(shaped, n_real, stages, robust)
+            return dataclasses.replace(result, simulated=simulated)
 
         def body(w, t):
             w, _ = over_n(params, stages.terrains, stages.max_forward, model, w, t, pert)
