@@ -105,7 +105,7 @@ class EvalResult:
     invalid: jax.Array  # bool[N] v_nan: impossible joint position or non-finite state
     trajectory: Trajectory | None = None
     worlds: Worlds | None = None
-    simulated: jax.Array | None = None  # f32[]: share of world-periods simulated (compacting)
+    simulated: jax.Array | None = None  # f32[] share of world-periods simulated (compact_levels)
 
 
 @jax.tree_util.register_dataclass
@@ -527,6 +527,17 @@ def pad_individuals(tree: Any, n_devices: int) -> Any:
     return jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), tree)
 
 
+def padded(
+    params: Any, prepare: Callable[[Any], Any] | None, shard: Callable[[Any], Any], n_devices: int
+) -> tuple[Any, int, int]:
+    """(params padded to whole shards (pad_individuals), prepared and sharded; the count of
+    real individuals; the padded count)."""
+    n_real = jax.tree.leaves(params)[0].shape[0]
+    params = pad_individuals(params, n_devices)
+    n = jax.tree.leaves(params)[0].shape[0]
+    return shard(params if prepare is None else prepare(params)), n_real, n
+
+
 def fresh_worlds(data: mjx.Data, batch: tuple[int, ...], cpg: Any, per_stage: bool) -> _World:
     """Worlds [*batch] at their start: the initial posture, nothing moved, fallen or invalid.
 
@@ -667,10 +678,7 @@ def nominal_evaluator(
     @jax.jit
     def evaluate(params: Any, stages: Stages, key: Any = None) -> EvalResult:
         del key  # one deterministic world per individual and stage
-        n_real = jax.tree.leaves(params)[0].shape[0]
-        params = pad_individuals(params, n_devices)
-        n = jax.tree.leaves(params)[0].shape[0]
-        params = shard(params if prepare is None else prepare(params))
+        params, n_real, n = padded(params, prepare, shard, n_devices)
         world = fresh_worlds(stages.start, (n, n_stages), pl.sim.cpg, per_stage=True)
 
         def body(w, k):
@@ -684,7 +692,7 @@ def nominal_evaluator(
 
 
 def capacities(n_worlds: int, levels: int, n_devices: int) -> list[int]:
-    """The physics batch sizes of compacting_evaluator: all worlds, then halved `levels`
+    """The physics batch sizes of compacted_loop: all worlds, then halved `levels`
     times (rounded up to a multiple of the device count, no smaller than it), then 0."""
     sizes = [n_worlds]
     for _ in range(levels):
@@ -813,10 +821,7 @@ def compacting_evaluator(
     @jax.jit
     def evaluate(params: Any, stages: Stages, key: Any = None) -> EvalResult:
         del key  # one deterministic world per individual and stage
-        n_real = jax.tree.leaves(params)[0].shape[0]
-        params = pad_individuals(params, n_devices)
-        n = jax.tree.leaves(params)[0].shape[0]
-        params = shard(params if prepare is None else prepare(params))
+        params, n_real, n = padded(params, prepare, shard, n_devices)
         b = n * n_stages
 
         def physics(terrain, d, d0, w, q, _, k):
