@@ -851,6 +851,52 @@ def compacting_evaluator(
     return evaluate
 
 
+def robust_compacted(
+    pl: Plant,
+    steps: int,
+    levels: int,
+    shard: Callable[[Any], Any],
+    n_devices: int,
+    params: Any,
+    pert: Perturbation,
+    stages: Stages,
+    model: mjx.Model,
+    world: _World,
+) -> tuple[_World, jax.Array]:
+    """robust_evaluator's worlds [N, S, k] (`model` with their own fields) through
+    compacted_loop (sim.compact_levels), flattened: (the worlds [N * S * k], the share of
+    world-periods simulated)."""
+    n, s, k = world.done.shape
+    b = n * s * k
+    flat = lambda a: a.reshape(b, *a.shape[3:])  # noqa: E731
+    full, start = flat_worlds(world, b)
+    fields = jax.tree.map(flat, {f: getattr(model, f) for f in MODEL_FIELDS})
+    terrains = jnp.broadcast_to(stages.terrains[None, :, None], (n, s, k)).reshape(b)
+    over_programs = jax.vmap(  # individuals, stages, worlds
+        jax.vmap(
+            jax.vmap(functools.partial(robust_programs, pl), in_axes=(None, 0, None, 0, 0)),
+            in_axes=(None, 0, None, 0, 0),
+        ),
+        in_axes=(0, 0, None, 0, 0),
+    )
+
+    def programs(t, z, raw):
+        shaped = lambda a: a.reshape(n, s, k, *a.shape[1:])  # noqa: E731
+        z, q, bad, arrival = over_programs(params, shaped(z), t, shaped(raw), pert)
+        return z.reshape(b, 2, 4), q.reshape(b, 2, 6), bad.reshape(b), arrival.reshape(b)
+
+    def physics(inputs, d, d0, w, q, arrival, t):
+        terrain, own, p = inputs
+        d = robust_physics(pl, terrain, pl.mx.tree_replace(own), d, q, arrival, t, p)
+        w = end_period(pl, d, d0, w, w.z, jnp.bool_(False), terrain, stages.max_forward)
+        return w, raw_sensors(pl, w.data)
+
+    raw = jax.vmap(functools.partial(raw_sensors, pl))(start)
+    sizes = capacities(b, levels, n_devices)
+    inputs = (terrains, fields, jax.tree.map(flat, pert))
+    return compacted_loop(steps, sizes, shard, full, raw, inputs, start, programs, physics)
+
+
 def robust_evaluator(
     pl: Plant,
     steps: int,
@@ -876,37 +922,6 @@ def robust_evaluator(
     per_world = jax.vmap(jax.vmap(jax.vmap(lambda p: model_fields(jnp, base, p, nom))))
 
     levels = pl.sim.compact_levels
-    over_programs = jax.vmap(  # individuals, stages, worlds
-        jax.vmap(
-            jax.vmap(functools.partial(robust_programs, pl), in_axes=(None, 0, None, 0, 0)),
-            in_axes=(None, 0, None, 0, 0),
-        ),
-        in_axes=(0, 0, None, 0, 0),
-    )
-
-    def compacted_robust(params, pert, stages, model, world, n):
-        """The worlds [N, S, k] through compacted_loop (sim.compact_levels), flattened."""
-        b = n * s * k
-        flat = lambda a: a.reshape(b, *a.shape[3:])  # noqa: E731
-        full, start = flat_worlds(world, b)
-        fields = jax.tree.map(flat, {f: getattr(model, f) for f in MODEL_FIELDS})
-        terrains = jnp.broadcast_to(stages.terrains[None, :, None], (n, s, k)).reshape(b)
-
-        def programs(t, z, raw):
-            shaped = lambda a: a.reshape(n, s, k, *a.shape[1:])  # noqa: E731
-            z, q, bad, arrival = over_programs(params, shaped(z), t, shaped(raw), pert)
-            return z.reshape(b, 2, 4), q.reshape(b, 2, 6), bad.reshape(b), arrival.reshape(b)
-
-        def physics(inputs, d, d0, w, q, arrival, t):
-            terrain, own, p = inputs
-            d = robust_physics(pl, terrain, mx.tree_replace(own), d, q, arrival, t, p)
-            w = end_period(pl, d, d0, w, w.z, jnp.bool_(False), terrain, stages.max_forward)
-            return w, raw_sensors(pl, w.data)
-
-        raw = jax.vmap(functools.partial(raw_sensors, pl))(start)
-        sizes = capacities(b, levels, n_devices)
-        inputs = (terrains, fields, jax.tree.map(flat, pert))
-        return compacted_loop(steps, sizes, shard, full, raw, inputs, start, programs, physics)
 
     @jax.jit
     def draw(keys: jax.Array) -> Perturbation:
@@ -934,7 +949,9 @@ def robust_evaluator(
         d0 = shard(starts(model, stages.start, pert.pose, stages.terrains))
         world = fresh_worlds(d0, (n, s, k), cpg, per_stage=False)
         if levels:
-            full, simulated = compacted_robust(params, pert, stages, model, world, n)
+            full, simulated = robust_compacted(
+                pl, steps, levels, shard, n_devices, params, pert, stages, model, world
+            )
             shaped = jax.tree.map(lambda a: a.reshape(n, s, k, *a.shape[1:]), full)
             result = robust_result(shaped, n_real, stages, robust)
             return dataclasses.replace(result, simulated=simulated)
