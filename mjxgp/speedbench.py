@@ -731,15 +731,15 @@ def timed_evaluations(
     horizon: float,
     sims: Mapping[str, SimConfig],
     make: Callable[..., Any] = make_evaluator,
-) -> tuple[dict[str, dict[str, Any]], dict[str, Any], float]:
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any], float, int]:
     """Each of `sims` as the whole batched evaluation of `programs` on `cfg.scenario` for
     `horizon` s, compiled first (on `cfg.compile_threads` threads), called once, then timed
     in turn in each of `cfg.repeats` rounds (a load change falls on all alike). Under
     sim.robust every individual gets the worlds drawn from PRNGKey(cfg.seed), the draw in the
     timed call as in training. Returns (rows by name: worlds counted from what the evaluation
     returned, first call, buffers, medians and physics steps per second; the first call's
-    EvalResults; the compile seconds). `make` builds the evaluator (make_evaluator's
-    signature; a seam for tests)."""
+    EvalResults; the compile seconds; the physics steps of the horizon). `make` builds the
+    evaluator (make_evaluator's signature; a seam for tests)."""
     say = _say(part)
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
     key = jax.random.PRNGKey(cfg.seed)
@@ -784,7 +784,7 @@ def timed_evaluations(
             times_s=ts,
             physics_steps_per_s=rows[name]["worlds"] * steps / med,
         )
-    return rows, results, compile_s
+    return rows, results, compile_s, steps
 
 
 def bench_robust_cost(
@@ -794,7 +794,7 @@ def bench_robust_cost(
     variation step's milliseconds) on the paper's path and under sim.robust at each of
     `cfg.robust_ks` (timed_evaluations), with the ratios to k = 1 and to the paper's path and
     where the batch stops being latency bound."""
-    rows, _, compile_s = timed_evaluations(
+    rows, _, compile_s, steps = timed_evaluations(
         cfg, "robust_cost", programs, horizon, robust_sims(cfg), make
     )
     for name, row in rows.items():
@@ -809,7 +809,7 @@ def bench_robust_cost(
         "population": int(programs.ops.shape[0]),
         "stages": sc.n_stages,
         "horizon_s": horizon,
-        "physics_steps": round(horizon / build_model(cfg.sim).opt.timestep),
+        "physics_steps": steps,
         "baseline": base,
         "compile_s": compile_s,
         "latency_bound": LATENCY_BOUND,
@@ -832,7 +832,7 @@ def bench_finished_worlds(
         f"levels={n}": dataclasses.replace(cfg.sim, compact_levels=n)
         for n in dict.fromkeys((0, *cfg.compact_levels_timed))
     }
-    rows, results, compile_s = timed_evaluations(
+    rows, results, compile_s, _ = timed_evaluations(
         cfg, "finished_worlds", programs, horizon, sims, make
     )
     off = results["levels=0"]

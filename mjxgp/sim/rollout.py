@@ -703,30 +703,60 @@ def capacities(n_worlds: int, levels: int, n_devices: int) -> list[int]:
     return [*sizes, 0]
 
 
+def until_fits(steps: int, smaller: int | None) -> Callable[[tuple], jax.Array]:
+    """compacted_loop's condition at a capacity: periods left, and the live worlds not yet
+    within the `smaller` one (None: the last)."""
+    if smaller is None:
+        return lambda carry: carry[0] < steps
+    return lambda carry: (carry[0] < steps) & (jnp.sum(~carry[1].done) > smaller)
+
+
+def compact_slots(carry: tuple, size: int, shard: Callable[[Any], Any]) -> tuple:
+    """compacted_loop's slots cut to `size`, their live worlds first (all of them fit)."""
+    k, full, raw, slots, data, starts, inputs = carry
+    keep = jnp.argsort(full.done[slots], stable=True)[:size]
+    pick = lambda a: shard(a[keep])  # noqa: E731
+    per_slot = jax.tree.map(pick, (data, starts, inputs))
+    return k, full, raw, slots[keep], *per_slot
+
+
 def compacted_loop(
+    pl: Plant,
     steps: int,
-    sizes: list[int],
+    levels: int,
+    n_devices: int,
     shard: Callable[[Any], Any],
     full: _World,
-    raw: jax.Array,
-    fixed: Any,
     d0: mjx.Data,
+    terrains: jax.Array,
+    fixed: Any,
+    max_forward: Any,
     programs: Callable[..., tuple],
-    physics: Callable[..., tuple[_World, jax.Array]],
+    physics: Callable[..., mjx.Data],
 ) -> tuple[_World, jax.Array]:
     """The period loop of a compacting evaluation (sim.compact_levels) over B flat worlds.
 
-    `full` holds every world's state outside the physics ([B, ...], no data) and `raw` its
-    raw_sensors as last read. The physics runs on `slots`, world indices holding every live
-    one, with `fixed` (what a world's physics reads besides its state, [B, ...]) and its
-    state and start `d0` gathered for them. Each period `programs(k, z, raw)` gives
-    (z, q, bad, extra) for all worlds, and `physics(fixed, d, d0, w, q, extra, k)` the
-    slots' worlds and raw sensors after it; what a finished world's slot gives is dropped.
-    The slots go through the capacities `sizes` (the last 0: no physics), moving on as soon
-    as the live worlds fit the next. Returns (`full` at the end, the share of world-periods
-    the physics ran)."""
-    on_slots = jax.vmap(physics, in_axes=(0, 0, 0, 0, 0, 0, None))
+    `full` holds every world's state outside the physics ([B, ...], no data), `d0` each
+    world's start state, `terrains` its terrain id and `fixed` what else its physics reads
+    ([B, ...]). The physics runs on `slots`, world indices holding every live one, with the
+    worlds' state, start, terrain and `fixed` gathered for them. Each period
+    `programs(k, z, raw)` gives (z, q, bad, extra) for all worlds from their raw_sensors as
+    last read, and `physics(fixed, d, terrain, q, extra, k)` a slot's state after its
+    substeps; end_period (v_nan from the physics only) follows, and what a finished world's
+    slot gives is dropped. The slots go through the capacities, moving on as soon as the live
+    worlds fit the next (the last, 0: no physics). Returns (`full` at the end, the share of
+    world-periods the physics ran)."""
+
+    def slot_period(inputs, d, start, w, q, extra, k):
+        terrain, own = inputs
+        d = physics(own, d, terrain, q, extra, k)
+        w = end_period(pl, d, start, w, w.z, jnp.bool_(False), terrain, max_forward)
+        return w, raw_sensors(pl, w.data)
+
+    on_slots = jax.vmap(slot_period, in_axes=(0, 0, 0, 0, 0, 0, None))
     b = full.done.shape[0]
+    raw = jax.vmap(functools.partial(raw_sensors, pl))(d0)
+    sizes = capacities(b, levels, n_devices)
 
     def period(carry):
         k, full, raw, slots, data, starts, inputs = carry
@@ -758,28 +788,13 @@ def compacted_loop(
             data = shard(w.data)
         return k + 1, full, raw, slots, data, starts, inputs
 
-    def until_fits(smaller: int | None):
-        """The loop's condition at a capacity: periods left, and the live worlds not yet
-        within the `smaller` one (None: the last)."""
-        if smaller is None:
-            return lambda carry: carry[0] < steps
-        return lambda carry: (carry[0] < steps) & (jnp.sum(~carry[1].done) > smaller)
-
-    def compact(carry, size: int):
-        """The slots cut to `size`, their live worlds first (all of them fit)."""
-        k, full, raw, slots, data, starts, inputs = carry
-        keep = jnp.argsort(full.done[slots], stable=True)[:size]
-        pick = lambda a: shard(a[keep])  # noqa: E731
-        per_slot = jax.tree.map(pick, (data, starts, inputs))
-        return k, full, raw, slots[keep], *per_slot
-
-    carry = (jnp.int32(0), full, raw, jnp.arange(b), d0, d0, fixed)
+    carry = (jnp.int32(0), full, raw, jnp.arange(b), d0, d0, (terrains, fixed))
     simulated = jnp.float32(0.0)  # world-periods the physics ran
     for size, smaller in zip(sizes, [*sizes[1:], None], strict=True):
         if size < carry[3].shape[0]:
-            carry = compact(carry, size)
+            carry = compact_slots(carry, size, shard)
         began = carry[0]
-        carry = jax.lax.while_loop(until_fits(smaller), period, carry)
+        carry = jax.lax.while_loop(until_fits(steps, smaller), period, carry)
         simulated += size * (carry[0] - began).astype(jnp.float32)
     return carry[1], simulated / (b * steps)
 
@@ -824,25 +839,30 @@ def compacting_evaluator(
         params, n_real, n = padded(params, prepare, shard, n_devices)
         b = n * n_stages
 
-        def physics(terrain, d, d0, w, q, _, k):
-            """One period of one slot's world (end_period's v_nan from the physics only)."""
+        def physics(_, d, terrain, q, __, k):
             d = d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))
-            d, _ = substeps(pl, d, terrain)
-            w = end_period(pl, d, d0, w, w.z, jnp.bool_(False), terrain, stages.max_forward)
-            return w, raw_sensors(pl, w.data)
-
-        full, start = flat_worlds(fresh_worlds(stages.start, (n, n_stages), cpg, True), b)
+            return substeps(pl, d, terrain)[0]
 
         def programs(k, z, raw):
             shaped = lambda a: a.reshape(n, n_stages, *a.shape[1:])  # noqa: E731
             z, q, bad = over_worlds(params, shaped(z), k, shaped(raw))
             return z.reshape(b, 2, 4), q.reshape(b, 2, 6), bad.reshape(b), None
 
-        raw = jax.vmap(functools.partial(raw_sensors, pl))(start)
+        full, start = flat_worlds(fresh_worlds(stages.start, (n, n_stages), cpg, True), b)
         terrains = jnp.tile(stages.terrains, n)  # world n * S + s is on stage s's terrain
-        sizes = capacities(b, levels, n_devices)
         full, simulated = compacted_loop(
-            steps, sizes, shard, full, raw, terrains, start, programs, physics
+            pl,
+            steps,
+            levels,
+            n_devices,
+            shard,
+            full,
+            start,
+            terrains,
+            None,
+            stages.max_forward,
+            programs,
+            physics,
         )
         shaped = jax.tree.map(lambda a: a.reshape(n, n_stages, *a.shape[1:]), full)
         result = nominal_result(shaped, None, n_real, stages, False)
@@ -885,16 +905,24 @@ def robust_compacted(
         z, q, bad, arrival = over_programs(params, shaped(z), t, shaped(raw), pert)
         return z.reshape(b, 2, 4), q.reshape(b, 2, 6), bad.reshape(b), arrival.reshape(b)
 
-    def physics(inputs, d, d0, w, q, arrival, t):
-        terrain, own, p = inputs
-        d = robust_physics(pl, terrain, pl.mx.tree_replace(own), d, q, arrival, t, p)
-        w = end_period(pl, d, d0, w, w.z, jnp.bool_(False), terrain, stages.max_forward)
-        return w, raw_sensors(pl, w.data)
+    def physics(own, d, terrain, q, arrival, t):
+        fields, p = own
+        return robust_physics(pl, terrain, pl.mx.tree_replace(fields), d, q, arrival, t, p)
 
-    raw = jax.vmap(functools.partial(raw_sensors, pl))(start)
-    sizes = capacities(b, levels, n_devices)
-    inputs = (terrains, fields, jax.tree.map(flat, pert))
-    return compacted_loop(steps, sizes, shard, full, raw, inputs, start, programs, physics)
+    return compacted_loop(
+        pl,
+        steps,
+        levels,
+        n_devices,
+        shard,
+        full,
+        start,
+        terrains,
+        (fields, jax.tree.map(flat, pert)),
+        stages.max_forward,
+        programs,
+        physics,
+    )
 
 
 def robust_evaluator(
