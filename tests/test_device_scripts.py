@@ -1,5 +1,6 @@
 """The device scripts (experiments/device/*.sh) parse: a device call is scarce, and a syntax
-error found there costs one (a stray apostrophe once did, caught only on a CPU dry run)."""
+error found there costs one (a stray apostrophe once did, caught only on a CPU dry run). The
+training queue's budget gate runs without training anything."""
 
 from __future__ import annotations
 
@@ -25,3 +26,32 @@ def test_a_broken_script_is_caught(tmp_path: Path) -> None:
     bad = tmp_path / "bad.sh"
     bad.write_text("echo 'unterminated\n")
     assert subprocess.run(["bash", "-n", str(bad)], capture_output=True).returncode != 0
+
+
+def test_a_queue_starts_no_run_without_the_time_for_one(tmp_path: Path) -> None:
+    """train_exp.sh's QUEUE: with less than MIN_S seconds of BUDGET_S left a run is not started,
+    and the call exits 75 (call again) without touching the run folder."""
+    device = tmp_path / "experiments" / "device"
+    device.mkdir(parents=True)
+    for name in ("setup.sh", "train_exp.sh"):
+        (device / name).write_text((SCRIPTS[0].parent / name).read_text())
+    (tmp_path / "out").mkdir()
+    env = {
+        "PATH": "/usr/bin:/bin",
+        "QUEUE": "first:exp=smoke second",
+        "BUDGET_S": "30",
+        "MIN_S": "60",
+        "OUT": str(tmp_path / "out"),
+        "MJXGP_WHEELS": "/tmp/site",  # as if installed: nothing is installed
+    }
+    r = subprocess.run(
+        ["bash", "experiments/device/train_exp.sh"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 75, r.stdout + r.stderr
+    assert "=== first: not started (30s left)" in r.stdout
+    assert "second" not in r.stdout
+    assert not (tmp_path / "runs" / "first").exists()
