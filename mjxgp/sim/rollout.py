@@ -968,11 +968,8 @@ def robust_evaluator(
 
     @jax.jit
     def run(params: Any, pert: Perturbation, stages: Stages) -> EvalResult:
-        n_real = jax.tree.leaves(params)[0].shape[0]
-        params, pert = pad_individuals((params, pert), n_devices)
-        n = jax.tree.leaves(params)[0].shape[0]
-        params = shard(params if prepare is None else prepare(params))
-        pert = shard(pert)
+        params, n_real, n = padded(params, prepare, shard, n_devices)
+        pert = shard(pad_individuals(pert, n_devices))
         model = mx.tree_replace(shard(per_world(pert)))
         d0 = shard(starts(model, stages.start, pert.pose, stages.terrains))
         world = fresh_worlds(d0, (n, s, k), cpg, per_stage=False)
