@@ -5,7 +5,11 @@ slope, where an OpenGL backend renders (mjxgp.analysis.video).
 
 Writes ``<run folder>/report/`` (or ``out=``). Every replay stacks all its individuals into one
 batched MJX call per scenario. ``replay_s`` shortens every replayed stage (tests, quick looks);
-stored fitnesses are only comparable with replays of the run's own duration.
+stored fitnesses are only comparable with replays of the run's own duration. On the device
+kind the run was trained on, the best individuals are replayed where training evaluated them
+(its batch of runs x controllers x population worlds), so their fitnesses repeat exactly;
+elsewhere (a GPU run on a CPU) in a small batch, which is what a CPU can afford
+(``training_layout`` sets it either way).
 """
 
 from __future__ import annotations
@@ -176,8 +180,12 @@ def mjx_replay_section(run: Run, rr: RunReplay) -> list[str]:
     if rp.scenario == run.cfg.scenario:
         stored = np.array([s.fitness for s in rr.solutions[:n]])
         err = float(np.max(np.abs(rp.fitness[:n] - stored)))
-        how = "in the training's batch layout" if rr.layout_known else "(training layout unknown)"
-        trained_on = (run.metrics[-1] if run.metrics else {}).get("device", "an unrecorded device")
+        how = (
+            "in the training's batch layout"
+            if rr.layout_known
+            else "in a small batch (training_layout=false, or the layout is unknown)"
+        )
+        trained_on = run.device or "an unrecorded device"
         here = jax.local_devices()[0].device_kind
         md.append(
             f"Largest |replayed - stored fitness| over the best individuals, replayed {how}: "
@@ -444,6 +452,7 @@ def build_report(
     reference: bool = True,
     video: bool = True,
     video_each_run: bool = False,
+    training_layout: bool | None = None,
     run: Run | None = None,
 ) -> Path:
     """Replay the run's best individuals and write report.md and its figures; returns its path.
@@ -467,7 +476,8 @@ def build_report(
         f"generation {run.generation}: replaying {n} individuals on "
         f"{list(scenario.terrains)} ({scenario.duration_s:g} s) in MJX"
     )
-    rr = replay.replay_run(run.solutions, seeds, scenario, cfg)
+    layout = run.trained_here() if training_layout is None else training_layout
+    rr = replay.replay_run(run.solutions, seeds, scenario, cfg, training_layout=layout)
     md = header_section(run, folder, scenario)
     md += mjx_replay_section(run, rr)
     md += figures_section(run, rr, out)
@@ -534,6 +544,16 @@ class ReportOptions:
         metadata={
             "help": "videos of every run's best; false: of each controller's best only (the "
             "ones MuJoCo C replays at the accurate settings)"
+        },
+    )
+
+    training_layout: bool | None = dataclasses.field(
+        default=None,
+        metadata={
+            "help": "replay in the training's batch of runs x controllers x population worlds "
+            "(repeats the stored fitnesses exactly on the run's device kind); false: in a "
+            "32-world batch (what a CPU can afford for a full-size run); none: true only on "
+            "the device kind the run was trained on"
         },
     )
 

@@ -8,6 +8,7 @@ R x C x P and replay.MIN_BATCH), so they share one compiled evaluator with tests
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -59,6 +60,26 @@ def test_mjx_replay_reproduces_stored_fitness(smoke_run) -> None:
     t = cfg.sim.cpg.periods(cfg.scenario.duration_s)
     assert rp.com.shape == (4, 1, t, 3) and rp.feet.shape == (4, 1, t, 2, 3)
     assert rp.touch.dtype == bool and rp.touch.any()
+
+
+def test_off_the_training_device_a_run_replays_in_a_small_batch(smoke_run) -> None:
+    """A run replays in the training's layout only on the device kind it was trained on
+    (report's training_layout=none); elsewhere in the smallest padded batch, the best
+    individuals first, and each still its stored self up to round-off."""
+    run = runs.load_run(smoke_run)
+    assert run.device == "cpu" and run.trained_here()
+    elsewhere = dataclasses.replace(run, metrics=({"device": "NVIDIA H200"},))
+    assert elsewhere.device == "NVIDIA H200" and not elsewhere.trained_here()
+    assert dataclasses.replace(run, metrics=()).device is None
+    cfg = run.cfg
+    rr = replay.replay_run(
+        run.solutions, runs.seed_solutions(cfg), cfg.scenario, cfg, training_layout=False
+    )
+    assert not rr.layout_known and rr.n_best == len(run.solutions)
+    stored = np.array([s.fitness for s in run.solutions])
+    np.testing.assert_allclose(rr.replay.fitness[: rr.n_best], stored, atol=0.02, rtol=0)
+    laid_out = replay.replay_run(run.solutions, runs.seed_solutions(cfg), cfg.scenario, cfg)
+    assert laid_out.layout_known
 
 
 def _individuals(cfg: gp.GPConfig) -> tuple[gp.Programs, gp.Programs]:

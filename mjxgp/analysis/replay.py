@@ -244,15 +244,23 @@ class RunReplay:
 
 
 def replay_run(
-    best: Sequence[Solution], seeds: Sequence[Solution], scenario: Scenario, cfg: Any
+    best: Sequence[Solution],
+    seeds: Sequence[Solution],
+    scenario: Scenario,
+    cfg: Any,
+    training_layout: bool = True,
 ) -> RunReplay:
     """Replay ``best`` (a run's best individuals), the ``seeds`` and the disabled-feedback
-    test of the controller-2 ones on ``scenario`` in one MJX call, in the training's batch
-    layout where it is known. cfg: the run's TrainConfig (sim, gp, batch layout)."""
+    test of the controller-2 ones on ``scenario`` in one MJX call. cfg: the run's TrainConfig
+    (sim, gp, batch layout). training_layout: in the training's batch layout where it is known
+    (R x C x P worlds: the stored fitnesses repeat exactly on the training's device kind,
+    :meth:`Run.trained_here`); False: in the smallest padded batch (32 worlds, not a
+    full-size run's 2000: the replay a CPU can afford), as close as the other on another
+    device kind, whose round-off differs anyway."""
     everyone = list(best) + list(seeds)
     c2 = [i for i, s in enumerate(best) if s.controller == 2]
     flags = [True] * len(everyone) + [False] * len(c2)
-    layout = training_slots(best, len(flags) - len(best), cfg)
+    layout = training_slots(best, len(flags) - len(best), cfg) if training_layout else None
     both = replay_solutions(
         everyone + [best[i] for i in c2], scenario, cfg.sim, cfg.gp, feedback=flags, layout=layout
     )

@@ -10,6 +10,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from mjxgp import gp, runfolder
@@ -70,6 +71,16 @@ class Run:
     metrics: tuple[dict[str, Any], ...]
     state: dict[str, Any] | None
     physics_note: str | None = None
+
+    @property
+    def device(self) -> str | None:
+        """The device kind the run's last generation ran on (metrics.jsonl), None if unrecorded."""
+        return (self.metrics[-1] if self.metrics else {}).get("device")
+
+    def trained_here(self) -> bool:
+        """Whether this process's device is the kind the run was trained on: only then can a
+        replay in the training's batch layout repeat the stored fitnesses bit for bit."""
+        return self.device == jax.local_devices()[0].device_kind
 
 
 def _infix(programs: gp.Programs) -> tuple[str, ...]:
