@@ -183,7 +183,7 @@ def mjx_replay_section(run: Run, rr: RunReplay) -> list[str]:
         how = (
             "in the training's batch layout"
             if rr.layout_known
-            else "in a small batch (training_layout=false, or the layout is unknown)"
+            else "in a small batch, not the training's layout (see training_layout)"
         )
         trained_on = run.device or "an unrecorded device"
         here = jax.local_devices()[0].device_kind

@@ -254,8 +254,8 @@ def replay_run(
     test of the controller-2 ones on ``scenario`` in one MJX call. cfg: the run's TrainConfig
     (sim, gp, batch layout). training_layout: in the training's batch layout where it is known
     (R x C x P worlds: the stored fitnesses repeat exactly on the training's device kind,
-    :meth:`Run.trained_here`); False: in the smallest padded batch (32 worlds, not a
-    full-size run's 2000: the replay a CPU can afford), as close as the other on another
+    :meth:`Run.trained_here`); False: in the smallest padded batch (32 worlds, against
+    a full-size run's thousands: the replay a CPU can afford), as close as the other on another
     device kind, whose round-off differs anyway."""
     everyone = list(best) + list(seeds)
     c2 = [i for i, s in enumerate(best) if s.controller == 2]
