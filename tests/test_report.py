@@ -58,6 +58,8 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
     assert all(r.split("|")[4].strip() not in ("", "n/a") for r in rows)
     assert "| run0 c2 |" in md and "disabled feedback" in md and "full slope" in md
     assert "Largest |replayed - stored fitness|" in md
+    # trained on this device kind, so replayed where training evaluated them (training_layout)
+    assert "replayed in the training's batch layout" in md
     assert "Lower slopes: not applicable" in md
     # videos cost ~30 s of software rendering here: tests/test_video.py renders a few frames
     assert "Skipped (video=false)." in md.split("## Video")[1]
