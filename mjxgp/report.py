@@ -21,7 +21,6 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from mjxgp import cli, fsio
@@ -30,7 +29,7 @@ from mjxgp.analysis import video as vid
 from mjxgp.analysis.replay import Replay, RunReplay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.cli import ConfigError
-from mjxgp.runfolder import load_config
+from mjxgp.runfolder import device_kind, load_config
 from mjxgp.sim import SCENARIOS, Scenario
 from mjxgp.sim.reference import ACCURATE
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
@@ -186,13 +185,12 @@ def mjx_replay_section(run: Run, rr: RunReplay) -> list[str]:
             else "in a small batch, not the training's layout (see training_layout)"
         )
         trained_on = run.device or "an unrecorded device"
-        here = jax.local_devices()[0].device_kind
         md.append(
             f"Largest |replayed - stored fitness| over the best individuals, replayed {how}: "
-            f"{err:.2e}. Trained on {trained_on}, replayed on {here}"
+            f"{err:.2e}. Trained on {trained_on}, replayed on {device_kind()}"
             + (
                 "."
-                if trained_on == here
+                if run.trained_here()
                 else " (a different device: its float round-off differs, and a walking robot "
                 "amplifies that, so expect differences of centimetres, mostly lateral)."
             )

@@ -253,6 +253,12 @@ def physics_verdict(
     return f"{where}: the physics differs from the run's ({'; '.join(diff)})", True
 
 
+def device_kind() -> str:
+    """This process's device kind, as metrics.jsonl's ``device`` records it (e.g. "cpu",
+    "NVIDIA H200"): replays repeat stored fitnesses bit for bit only on the same kind."""
+    return jax.local_devices()[0].device_kind
+
+
 def warn(msg: str) -> None:
     """A warning line on stderr (commands print these; nothing is raised)."""
     print(f"warning: {msg}", file=sys.stderr, flush=True)
@@ -574,8 +580,7 @@ class Logs:
 
     def __init__(self, cfg: TrainConfig, folder: Path, start: int, init: Any) -> None:
         self.cfg, self.folder, self.init = cfg, folder, init
-        # replays repeat stored fitnesses bit for bit only on the same kind of device
-        self.device = jax.local_devices()[0].device_kind
+        self.device = device_kind()
         for name in (BEST, METRICS):
             truncate_jsonl(folder / name, start)
         # purge from `start` always, 0 included: a resume with no usable checkpoint rewrites

@@ -10,7 +10,6 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 
 from mjxgp import gp, runfolder
@@ -80,7 +79,7 @@ class Run:
     def trained_here(self) -> bool:
         """Whether this process's device is the kind the run was trained on: only then can a
         replay in the training's batch layout repeat the stored fitnesses bit for bit."""
-        return self.device == jax.local_devices()[0].device_kind
+        return self.device == runfolder.device_kind()
 
 
 def _infix(programs: gp.Programs) -> tuple[str, ...]:
