@@ -182,7 +182,8 @@ def mjx_replay_section(run: Run, rr: RunReplay) -> list[str]:
         how = (
             "in the training's batch layout"
             if rr.layout_known
-            else "in a small batch, not the training's layout (see training_layout)"
+            else "in a small batch, not the training's layout (training_layout off, or the "
+            "layout unknown)"
         )
         trained_on = run.device or "an unrecorded device"
         md.append(
