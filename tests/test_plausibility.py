@@ -11,6 +11,8 @@ def _rec(t=6):
     feet = np.zeros((t, 2, 3))
     feet[:, 0, 1], feet[:, 1, 1] = 0.037, -0.037
     return types.SimpleNamespace(
+        feet=feet.copy(),
+        foot_force=np.full((t, 2), 14.0),  # standing on both feet, half the weight each
         feet_torso=feet,
         leg_contact=np.zeros(t),
         leg_force=np.zeros(t),
@@ -25,7 +27,30 @@ def test_straight_stance_is_plausible():
     fig = plausibility.figures(_rec())
     assert fig["min_foot_separation_m"] == np.float64(0.074)
     assert fig["leg_contact_share"] == 0 and fig["peak_joint_speed"] == 1
+    assert fig["stance_slip_m"] == 0
     assert not plausibility.crossed(fig)
+
+
+def test_stance_slip_counts_loaded_feet_that_slide_not_steps():
+    """The left foot steps 0.05 m forward while unloaded, then slides 0.02 m while loaded;
+    the right foot rocks 1 cm back and forth under load; the last period is after a fall."""
+    rec = _rec(t=8)
+    rec.feet[:, 0, 0] = [0.0, 0.02, 0.05, 0.05, 0.06, 0.07, 0.07, 0.5]
+    rec.foot_force[:, 0] = [14.0, 0.0, 0.5, 14.0, 20.0, 14.0, 0.0, 14.0]
+    rec.feet[:, 1, 0] = [0.0, 0.01, 0.0, 0.01, 0.0, 0.01, 0.0, 0.01]
+    rec.active[7] = False
+    fig = plausibility.figures(rec)
+    np.testing.assert_allclose(fig["stance_slip_m"], 0.02 + 0.0)  # rocking ends where it began
+    rec.foot_force[1:3, 0] = plausibility.STANCE_LOAD_N  # loaded at the threshold: one stance
+    np.testing.assert_allclose(plausibility.figures(rec)["stance_slip_m"], 0.07)
+    assert plausibility.row(plausibility.figures(rec))[-1] == "0.070"
+
+
+def test_stance_load_is_a_quarter_of_the_models_weight():
+    from mjxgp.sim.physics import SimConfig, build_model
+
+    weight = float(build_model(SimConfig()).body_mass.sum()) * 9.81
+    np.testing.assert_allclose(plausibility.STANCE_LOAD_N, weight / 4, rtol=0.05)
 
 
 def test_crossing_and_limits_count_only_while_active():
@@ -56,4 +81,5 @@ def test_batched_and_never_active():
     fig = plausibility.figures(batch)
     assert fig["min_foot_separation_m"].shape == (2,)
     assert np.isnan(fig["min_foot_separation_m"][1]) and np.isnan(fig["leg_contact_share"][1])
+    assert fig["stance_slip_m"][0] == 0 and np.isnan(fig["stance_slip_m"][1])
     assert plausibility.row(fig, (1,))[0] == "n/a"

@@ -21,9 +21,39 @@ FIGURES: dict[str, str] = {
     "torque_limited_share": "servo steps at torque limit",
     "speed_limited_share": "joint steps at no-load speed",
     "peak_joint_speed": "peak joint speed (rad/s)",
+    "stance_slip_m": "stance slip (m)",
 }
 """Name -> column heading. Foot separation: the left foot's origin minus the right's along the
-torso's lateral +y axis; a straight stance gives 0.074 m, and below 0 the feet have crossed."""
+torso's lateral +y axis; a straight stance gives 0.074 m, and below 0 the feet have crossed.
+Stance slip: see stance_slip."""
+
+STANCE_LOAD_N = 7.0
+"""N: a foot is in stance while its sole bears at least this, a quarter of the robot's weight
+(2.9 kg, ../shared/reference/darwin-op-facts.md; the model's mass is checked against it)."""
+
+
+def stance_slip(feet: np.ndarray, foot_force: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """f[...]: the horizontal distance (m) the foot origins move from the start to the end of
+    each stance (a run of active periods whose foot_force is at least STANCE_LOAD_N), summed
+    over stances and both feet. A foot that steps lifts and sets down again, so its stances
+    barely move; a shuffle slides its loaded feet along the ground. Rocking on a sole moves the
+    origin too (it is above the sole), by millimetres per stance. feet f[..., T, 2, 3],
+    foot_force f[..., T, 2], active bool[..., T]; NaN where nothing was active."""
+    feet, force = np.asarray(feet, np.float64), np.asarray(foot_force)
+    active = np.asarray(active, bool)
+    lead, t = active.shape[:-1], active.shape[-1]
+    stance = (force >= STANCE_LOAD_N) & active[..., None]  # [..., T, 2]
+    # rows (leading index, foot) of [T + 1]: the closing False ends every run inside its row
+    runs = np.moveaxis(stance, -1, -2).reshape(-1, t)
+    runs = np.concatenate([runs, np.zeros((runs.shape[0], 1), bool)], axis=1).ravel()
+    xy = np.moveaxis(feet[..., :2], -2, -3).reshape(-1, t, 2)
+    xy = np.concatenate([xy, xy[:, -1:]], axis=1).reshape(-1, 2)
+    edge = np.diff(runs.astype(np.int8), prepend=np.int8(0))
+    starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
+    moved = np.linalg.norm(xy[ends] - xy[starts], axis=-1)
+    per_row = np.bincount(starts // (t + 1), weights=moved, minlength=runs.size // (t + 1))
+    total = per_row.reshape(*lead, 2).sum(-1)
+    return np.where(np.any(active, -1), total, np.nan)
 
 
 def _masked(x: np.ndarray, active: np.ndarray, reduce: Any, fill: float) -> np.ndarray:
@@ -34,9 +64,10 @@ def _masked(x: np.ndarray, active: np.ndarray, reduce: Any, fill: float) -> np.n
 
 
 def figures(rec: Any) -> dict[str, np.ndarray]:
-    """The FIGURES of a recording with fields feet_torso f[..., T, 2, 3], leg_contact f[..., T],
-    leg_force f[..., T], torque_limited f[..., T], speed_limited f[..., T], joint_speed
-    f[..., T, 2, 6] and active bool[..., T] -> name: f[...] (NaN where nothing was active)."""
+    """The FIGURES of a recording with fields feet f[..., T, 2, 3], feet_torso f[..., T, 2, 3],
+    foot_force f[..., T, 2], leg_contact f[..., T], leg_force f[..., T], torque_limited
+    f[..., T], speed_limited f[..., T], joint_speed f[..., T, 2, 6] and active bool[..., T]
+    -> name: f[...] (NaN where nothing was active)."""
     active = np.asarray(rec.active, bool)
     sep = np.asarray(rec.feet_torso)[..., 0, 1] - np.asarray(rec.feet_torso)[..., 1, 1]
     n = np.maximum(np.sum(active, -1), 1)
@@ -53,6 +84,7 @@ def figures(rec: Any) -> dict[str, np.ndarray]:
         "torque_limited_share": mean(rec.torque_limited),
         "speed_limited_share": mean(rec.speed_limited),
         "peak_joint_speed": _masked(speed, active, np.max, -np.inf),
+        "stance_slip_m": stance_slip(rec.feet, rec.foot_force, active),
     }
 
 
@@ -67,12 +99,14 @@ def row(fig: Mapping[str, Any], index: tuple = ()) -> list[str]:
     cells = []
     for name in FIGURES:
         v = float(np.asarray(fig[name])[index])
-        if name.endswith("_share"):
-            cells.append("n/a" if np.isnan(v) else f"{100 * v:.2f} %")
+        if np.isnan(v):
+            cells.append("n/a")
+        elif name.endswith("_share"):
+            cells.append(f"{100 * v:.2f} %")
+        elif name.endswith("_m"):  # metres to the millimetre; a separation has a sign
+            cells.append(f"{v:+.3f}" if "separation" in name else f"{v:.3f}")
         else:
-            cells.append(
-                "n/a" if np.isnan(v) else f"{v:+.3f}" if "separation" in name else f"{v:.2f}"
-            )
+            cells.append(f"{v:.2f}")
     return cells
 
 

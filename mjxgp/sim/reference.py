@@ -61,6 +61,7 @@ class StageResult:
     com: np.ndarray  # f[T, 3] centre of mass of the whole robot
     feet: np.ndarray  # f[T, 2, 3] foot body positions (left, right)
     touch: np.ndarray  # bool[T, 2]
+    foot_force: np.ndarray  # f[T, 2] touch sensor reading: the sole's normal force (N)
     active: np.ndarray  # bool[T] before the stage's fall or early stop
     # as in mjxgp.sim.rollout.Trajectory, per control period
     qpos: np.ndarray  # f[T, nq]
@@ -164,6 +165,7 @@ def _period_row(
         "com": d.subtree_com[torso].copy(),
         "feet": d.xpos[idx.foot_bodies].copy(),
         "touch": d.sensordata[idx.touch_adr] > cpg.touch_threshold,
+        "foot_force": d.sensordata[idx.touch_adr].copy(),
         "qpos": d.qpos.copy(),
         "feet_torso": (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3),
         "inputs": np.asarray(inputs),

@@ -63,6 +63,7 @@ class Trajectory:
     feet: jax.Array  # f32[N, S, T, 2, 3] foot body origins (left, right)
     feet_yaw: jax.Array  # f32[N, S, T, 2] foot heading about +z (rad)
     touch: jax.Array  # bool[N, S, T, 2]
+    foot_force: jax.Array  # f32[N, S, T, 2] touch sensor reading: the sole's normal force (N)
     active: jax.Array  # bool[N, S, T] before the stage's fall or early stop
     qpos: jax.Array  # f32[N, S, T, nq] the whole state's positions (for rendering)
     feet_torso: jax.Array  # f32[N, S, T, 2, 3] foot origins in the torso frame
@@ -363,6 +364,7 @@ def period_record(pl: Plant, w: _World, inputs: jax.Array, stats: tuple) -> tupl
         d.xpos[feet],
         jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0]),
         d.sensordata[idx.touch_adr] > cpg.touch_threshold,
+        d.sensordata[idx.touch_adr],
         ~w.done,
         d.qpos,
         (d.xpos[feet] - pos) @ d.xmat[torso],  # R^T (p - p_torso), row vectors
