@@ -11,7 +11,7 @@ def _rec(t=6):
     feet = np.zeros((t, 2, 3))
     feet[:, 0, 1], feet[:, 1, 1] = 0.037, -0.037
     return types.SimpleNamespace(
-        feet=feet.copy(),
+        soles=feet.copy(),
         foot_force=np.full((t, 2), 14.0),  # standing on both feet, half the weight each
         feet_torso=feet,
         leg_contact=np.zeros(t),
@@ -35,9 +35,9 @@ def test_stance_slip_counts_loaded_feet_that_slide_not_steps():
     """The left foot steps 0.05 m forward while unloaded, then slides 0.02 m while loaded;
     the right foot rocks 1 cm back and forth under load; the last period is after a fall."""
     rec = _rec(t=8)
-    rec.feet[:, 0, 0] = [0.0, 0.02, 0.05, 0.05, 0.06, 0.07, 0.07, 0.5]
+    rec.soles[:, 0, 0] = [0.0, 0.02, 0.05, 0.05, 0.06, 0.07, 0.07, 0.5]
     rec.foot_force[:, 0] = [14.0, 0.0, 0.5, 14.0, 20.0, 14.0, 0.0, 14.0]
-    rec.feet[:, 1, 0] = [0.0, 0.01, 0.0, 0.01, 0.0, 0.01, 0.0, 0.01]
+    rec.soles[:, 1, 0] = [0.0, 0.01, 0.0, 0.01, 0.0, 0.01, 0.0, 0.01]
     rec.active[7] = False
     fig = plausibility.figures(rec)
     np.testing.assert_allclose(fig["stance_slip_m"], 0.02 + 0.0)  # rocking ends where it began

@@ -32,21 +32,22 @@ STANCE_LOAD_N = 7.0
 (2.9 kg, ../shared/reference/darwin-op-facts.md; the model's mass is checked against it)."""
 
 
-def stance_slip(feet: np.ndarray, foot_force: np.ndarray, active: np.ndarray) -> np.ndarray:
-    """f[...]: the horizontal distance (m) the foot origins move from the start to the end of
+def stance_slip(soles: np.ndarray, foot_force: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """f[...]: the horizontal distance (m) the soles' middles move from the start to the end of
     each stance (a run of active periods whose foot_force is at least STANCE_LOAD_N), summed
     over stances and both feet. A foot that steps lifts and sets down again, so its stances
-    barely move; a shuffle slides its loaded feet along the ground. Rocking on a sole moves the
-    origin too (it is above the sole), by millimetres per stance. feet f[..., T, 2, 3],
-    foot_force f[..., T, 2], active bool[..., T]; NaN where nothing was active."""
-    feet, force = np.asarray(feet, np.float64), np.asarray(foot_force)
+    barely move; a shuffle slides its loaded feet along the ground. The sole's middle, not the
+    foot's origin 33.5 mm above it, so that rocking on the sole moves it little. soles
+    f[..., T, 2, 3], foot_force f[..., T, 2], active bool[..., T]; NaN where nothing was
+    active."""
+    soles, force = np.asarray(soles, np.float64), np.asarray(foot_force)
     active = np.asarray(active, bool)
     lead, t = active.shape[:-1], active.shape[-1]
     stance = (force >= STANCE_LOAD_N) & active[..., None]  # [..., T, 2]
     # rows (leading index, foot) of [T + 1]: the closing False ends every run inside its row
     runs = np.moveaxis(stance, -1, -2).reshape(-1, t)
     runs = np.concatenate([runs, np.zeros((runs.shape[0], 1), bool)], axis=1).ravel()
-    xy = np.moveaxis(feet[..., :2], -2, -3).reshape(-1, t, 2)
+    xy = np.moveaxis(soles[..., :2], -2, -3).reshape(-1, t, 2)
     xy = np.concatenate([xy, xy[:, -1:]], axis=1).reshape(-1, 2)
     edge = np.diff(runs.astype(np.int8), prepend=np.int8(0))
     starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
@@ -64,7 +65,7 @@ def _masked(x: np.ndarray, active: np.ndarray, reduce: Any, fill: float) -> np.n
 
 
 def figures(rec: Any) -> dict[str, np.ndarray]:
-    """The FIGURES of a recording with fields feet f[..., T, 2, 3], feet_torso f[..., T, 2, 3],
+    """The FIGURES of a recording with fields feet_torso f[..., T, 2, 3], soles f[..., T, 2, 3],
     foot_force f[..., T, 2], leg_contact f[..., T], leg_force f[..., T], torque_limited
     f[..., T], speed_limited f[..., T], joint_speed f[..., T, 2, 6] and active bool[..., T]
     -> name: f[...] (NaN where nothing was active)."""
@@ -84,7 +85,7 @@ def figures(rec: Any) -> dict[str, np.ndarray]:
         "torque_limited_share": mean(rec.torque_limited),
         "speed_limited_share": mean(rec.speed_limited),
         "peak_joint_speed": _masked(speed, active, np.max, -np.inf),
-        "stance_slip_m": stance_slip(rec.feet, rec.foot_force, active),
+        "stance_slip_m": stance_slip(rec.soles, rec.foot_force, active),
     }
 
 

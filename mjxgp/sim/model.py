@@ -69,6 +69,7 @@ class RobotIndex:
     sphere_mocap: np.ndarray  # int[8] mocap index of each sphere's ground plane
     torso_body: int
     foot_bodies: np.ndarray  # int[2]
+    sole_sites: np.ndarray  # int[2] the touch sensors' sites, at the middle of each sole
     accel_adr: int
     gyro_adr: int
     touch_adr: np.ndarray  # int[2] (left, right)
@@ -210,6 +211,7 @@ def robot_index(m: mujoco.MjModel) -> RobotIndex:
         sphere_mocap=mocap,
         torso_body=m.body(TORSO).id,
         foot_bodies=np.array([m.body(f"{s}_foot").id for s in LEGS]),
+        sole_sites=np.array([m.sensor_objid[m.sensor(f"{s}_touch").id] for s in LEGS]),
         accel_adr=int(m.sensor_adr[m.sensor("accel").id]),
         gyro_adr=int(m.sensor_adr[m.sensor("gyro").id]),
         touch_adr=np.array([m.sensor_adr[m.sensor(f"{s}_touch").id] for s in LEGS]),

@@ -62,6 +62,7 @@ class StageResult:
     feet: np.ndarray  # f[T, 2, 3] foot body positions (left, right)
     touch: np.ndarray  # bool[T, 2]
     foot_force: np.ndarray  # f[T, 2] touch sensor reading: the sole's normal force (N)
+    soles: np.ndarray  # f[T, 2, 3] the soles' middles (RobotIndex.sole_sites)
     active: np.ndarray  # bool[T] before the stage's fall or early stop
     # as in mjxgp.sim.rollout.Trajectory, per control period
     qpos: np.ndarray  # f[T, nq]
@@ -166,6 +167,7 @@ def _period_row(
         "feet": d.xpos[idx.foot_bodies].copy(),
         "touch": d.sensordata[idx.touch_adr] > cpg.touch_threshold,
         "foot_force": d.sensordata[idx.touch_adr].copy(),
+        "soles": d.site_xpos[idx.sole_sites].copy(),
         "qpos": d.qpos.copy(),
         "feet_torso": (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3),
         "inputs": np.asarray(inputs),

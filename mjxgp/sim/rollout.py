@@ -64,6 +64,7 @@ class Trajectory:
     feet_yaw: jax.Array  # f32[N, S, T, 2] foot heading about +z (rad)
     touch: jax.Array  # bool[N, S, T, 2]
     foot_force: jax.Array  # f32[N, S, T, 2] touch sensor reading: the sole's normal force (N)
+    soles: jax.Array  # f32[N, S, T, 2, 3] the soles' middles (RobotIndex.sole_sites)
     active: jax.Array  # bool[N, S, T] before the stage's fall or early stop
     qpos: jax.Array  # f32[N, S, T, nq] the whole state's positions (for rendering)
     feet_torso: jax.Array  # f32[N, S, T, 2, 3] foot origins in the torso frame
@@ -365,6 +366,7 @@ def period_record(pl: Plant, w: _World, inputs: jax.Array, stats: tuple) -> tupl
         jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0]),
         d.sensordata[idx.touch_adr] > cpg.touch_threshold,
         d.sensordata[idx.touch_adr],
+        d.site_xpos[idx.sole_sites],
         ~w.done,
         d.qpos,
         (d.xpos[feet] - pos) @ d.xmat[torso],  # R^T (p - p_torso), row vectors
