@@ -337,19 +337,6 @@ def seed_comparison_section(run: Run, rr: RunReplay) -> list[str]:
     ]
 
 
-def _plausibility_rows(
-    label: str, terrains: Sequence[str], engine: str, fig: dict[str, np.ndarray], i: int | None
-) -> list[str]:
-    """Rows of one solution, one per stage; ``i``: its index in an MJX replay (figures f[N, S]),
-    None for a MuJoCo C replay (figures f[S])."""
-    return [
-        f"| {label} | {t} | {engine} | "
-        + " | ".join(plausibility.row(fig, (k,) if i is None else (i, k)))
-        + " |"
-        for k, t in enumerate(terrains)
-    ]
-
-
 def mjx_plausibility_rows(run: Run, rr: RunReplay) -> list[str]:
     """Plausibility rows of the best of each controller in the MJX replay."""
     rows = []
@@ -357,7 +344,7 @@ def mjx_plausibility_rows(run: Run, rr: RunReplay) -> list[str]:
         i = rr.best(c)
         if i is not None:
             fig = rr.replay.plausibility
-            rows += _plausibility_rows(
+            rows += plausibility.solution_rows(
                 rr.solutions[i].label, rr.replay.scenario.terrains, "MJX", fig, i
             )
     return rows
@@ -388,8 +375,10 @@ def reference_section(
         ref = replay.replay_reference(programs, rp.scenario, cfg.sim, cfg.gp)
         exact = replay.replay_reference(programs, rp.scenario, acc, cfg.gp)
         accurate.append((rr.solutions[i], exact))
-        plaus += _plausibility_rows(label, terrains, "MuJoCo C", ref.plausibility, None)
-        plaus += _plausibility_rows(label, terrains, "MuJoCo C accurate", exact.plausibility, None)
+        plaus += plausibility.solution_rows(label, terrains, "MuJoCo C", ref.plausibility, None)
+        plaus += plausibility.solution_rows(
+            label, terrains, "MuJoCo C accurate", exact.plausibility, None
+        )
         ag, ag_exact = replay.agreement(rp, i, ref), replay.agreement(rp, i, exact)
         for k, t in enumerate(terrains):
             cells = [

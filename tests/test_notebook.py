@@ -42,3 +42,10 @@ def test_notebook_executes_against_smoke_run(smoke_run, monkeypatch, tmp_path) -
     assert not errors
     images = [o for c in nb.cells for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
     assert len(images) >= 3
+    tables = [
+        o["data"]["text/markdown"]
+        for c in nb.cells
+        for o in c.get("outputs", [])
+        if "text/markdown" in o.get("data", {})
+    ]
+    assert any("stance slip (m)" in t and "| MuJoCo C |" in t for t in tables)  # plausibility

@@ -9,7 +9,7 @@ per-period inputs are those of :class:`mjxgp.sim.rollout.Trajectory` and
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -109,6 +109,19 @@ def row(fig: Mapping[str, Any], index: tuple = ()) -> list[str]:
         else:
             cells.append(f"{v:.2f}")
     return cells
+
+
+def solution_rows(
+    label: str, terrains: Sequence[str], engine: str, fig: Mapping[str, Any], i: int | None
+) -> list[str]:
+    """Markdown rows (solution, stage, engine, FIGURES) of one solution, one per stage; ``i``:
+    its index in an MJX replay (figures f[N, S]), None for a MuJoCo C replay (figures f[S])."""
+    return [
+        f"| {label} | {t} | {engine} | "
+        + " | ".join(row(fig, (k,) if i is None else (i, k)))
+        + " |"
+        for k, t in enumerate(terrains)
+    ]
 
 
 def table_head(first: list[str]) -> list[str]:
