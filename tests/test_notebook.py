@@ -14,6 +14,7 @@ NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "analysis.ipynb"
 
 def test_notebook_is_stored_without_outputs() -> None:
     nb = nbformat.read(NOTEBOOK, as_version=4)
+    assert all(c.get("id") for c in nb.cells)  # nbformat 4.5 needs them
     for c in nb.cells:
         if c.cell_type == "code":
             assert not c.outputs and c.execution_count is None
