@@ -424,7 +424,7 @@ def plausibility_section(rows: Sequence[str]) -> list[str]:
         "negative = crossed feet), the share of physics steps with the legs touching each other "
         "and their peak contact force, the share of leg-servo steps at the 2.5 N m torque limit "
         "and of leg-joint steps at the MX-28's 12.26 rad/s no-load speed, the peak joint "
-        "speed, and the stance slip: how far the foot origins move over their stances (while a "
+        "speed, and the stance slip: how far the soles' middles move over their stances (while a "
         f"sole bears at least {plausibility.STANCE_LOAD_N:g} N, a quarter of the weight), near 0 "
         "for a gait that steps and large for one that shuffles its loaded feet along the ground.",
         "",
