@@ -426,7 +426,8 @@ def plausibility_section(rows: Sequence[str]) -> list[str]:
         "and of leg-joint steps at the MX-28's 12.26 rad/s no-load speed, the peak joint "
         "speed, and the stance slip: how far the soles' middles move over their stances (while a "
         f"sole bears at least {plausibility.STANCE_LOAD_N:g} N, a quarter of the weight), near 0 "
-        "for a gait that steps and large for one that shuffles its loaded feet along the ground.",
+        "for a gait that steps and large for one that shuffles its loaded feet along the ground, "
+        "and the step height: the mean peak of the soles above their lowest over the swings.",
         "",
         *plausibility.table_head(["solution", "stage", "engine"]),
         *rows,

@@ -12,6 +12,7 @@ def _rec(t=6):
     feet[:, 0, 1], feet[:, 1, 1] = 0.037, -0.037
     return types.SimpleNamespace(
         soles=feet.copy(),
+        sole_height=np.full((t, 2), 0.002),  # each sole 2 mm above the ground under it
         foot_force=np.full((t, 2), 14.0),  # standing on both feet, half the weight each
         feet_torso=feet,
         leg_contact=np.zeros(t),
@@ -23,11 +24,15 @@ def _rec(t=6):
     )
 
 
+def _cells(fig) -> dict[str, str]:
+    return dict(zip(plausibility.FIGURES, plausibility.row(fig), strict=True))
+
+
 def test_straight_stance_is_plausible():
     fig = plausibility.figures(_rec())
     assert fig["min_foot_separation_m"] == np.float64(0.074)
     assert fig["leg_contact_share"] == 0 and fig["peak_joint_speed"] == 1
-    assert fig["stance_slip_m"] == 0
+    assert fig["stance_slip_m"] == 0 and fig["step_height_m"] == 0  # no foot ever unloads
     assert not plausibility.crossed(fig)
 
 
@@ -43,7 +48,21 @@ def test_stance_slip_counts_loaded_feet_that_slide_not_steps():
     np.testing.assert_allclose(fig["stance_slip_m"], 0.02 + 0.0)  # rocking ends where it began
     rec.foot_force[1:3, 0] = plausibility.STANCE_LOAD_N  # loaded at the threshold: one stance
     np.testing.assert_allclose(plausibility.figures(rec)["stance_slip_m"], 0.07)
-    assert plausibility.row(plausibility.figures(rec))[-1] == "0.070"
+    assert _cells(plausibility.figures(rec))["stance_slip_m"] == "0.070"
+
+
+def test_step_height_is_the_mean_swing_peak_above_the_lowest_sole():
+    """The left foot swings twice (peaks 2 and 4 cm above its lowest, 1 mm), the right once
+    (1 cm above its lowest); the right's higher lift after the fall is ignored."""
+    rec = _rec(t=9)
+    rec.sole_height[:, 0] = [0.001, 0.021, 0.011, 0.001, 0.041, 0.002, 0.001, 0.001, 0.001]
+    rec.foot_force[:, 0] = [14.0, 0.0, 3.0, 14.0, 0.0, 14.0, 14.0, 14.0, 14.0]
+    rec.sole_height[:, 1] = [0.003, 0.003, 0.003, 0.003, 0.003, 0.003, 0.013, 0.003, 0.5]
+    rec.foot_force[:, 1] = [14.0, 14.0, 14.0, 14.0, 14.0, 14.0, 0.0, 14.0, 0.0]
+    rec.active[8] = False
+    fig = plausibility.figures(rec)
+    np.testing.assert_allclose(fig["step_height_m"], (0.02 + 0.04 + 0.01) / 3)
+    assert _cells(fig)["step_height_m"] == "0.023"
 
 
 def test_stance_load_is_a_quarter_of_the_models_weight():
@@ -81,5 +100,6 @@ def test_batched_and_never_active():
     fig = plausibility.figures(batch)
     assert fig["min_foot_separation_m"].shape == (2,)
     assert np.isnan(fig["min_foot_separation_m"][1]) and np.isnan(fig["leg_contact_share"][1])
-    assert fig["stance_slip_m"][0] == 0 and np.isnan(fig["stance_slip_m"][1])
+    for name in ("stance_slip_m", "step_height_m"):
+        assert fig[name][0] == 0 and np.isnan(fig[name][1])
     assert plausibility.row(fig, (1,))[0] == "n/a"

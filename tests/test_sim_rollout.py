@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjxgp.analysis import plausibility
 from mjxgp.gp import GPConfig, init_population, lower, parse, parse_population
 from mjxgp.sim import SCENARIOS, TERRAINS, Scenario, SimConfig, gait, make_evaluator
 from mjxgp.sim.fitness import fitness
@@ -68,6 +69,24 @@ def test_seed_gait_walks_in_mujoco_c_and_agrees_with_mjx(gait_flat):
     # contact-rich steps drifts by a few cm, so 5 cm (under 10 % of the walk) is the bound.
     assert abs(r.forward[0, 0] - c.forward) < 0.05
     assert abs(r.lateral[0, 0] - c.lateral) < 0.05
+
+
+def test_mjx_and_mujoco_c_record_the_same_feet(gait_flat):
+    """The touch sensors' force, the soles and their height above the ground, as the two
+    engines record them, and the plausibility figures made from them."""
+    r, c = gait_flat
+    tr = jax.tree.map(lambda a: a[0, 0], r.trajectory)
+    np.testing.assert_allclose(tr.soles[0], c.soles[0], atol=1e-5)  # the same start
+    np.testing.assert_allclose(tr.sole_height[0], c.sole_height[0], atol=1e-5)
+    assert np.median(c.foot_force.sum(-1)) > 20.0  # the robot's weight, 28 N, on its soles
+    mjx_fig, c_fig = plausibility.figures(tr), plausibility.figures(c)
+    # over the 30 s: stance slip 0.218 against 0.219 m, step height 3.16 against 3.15 mm
+    np.testing.assert_allclose(mjx_fig["stance_slip_m"], c_fig["stance_slip_m"], atol=0.01)
+    np.testing.assert_allclose(mjx_fig["step_height_m"], c_fig["step_height_m"], atol=5e-4)
+    assert c_fig["stance_slip_m"] > 0.05 and c_fig["step_height_m"] > 0.001  # both measure
+    np.testing.assert_allclose(
+        mjx_fig["min_foot_separation_m"], c_fig["min_foot_separation_m"], atol=1e-3
+    )
 
 
 def test_fast_settings_do_not_change_the_gait():

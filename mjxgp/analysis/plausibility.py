@@ -22,14 +22,37 @@ FIGURES: dict[str, str] = {
     "speed_limited_share": "joint steps at no-load speed",
     "peak_joint_speed": "peak joint speed (rad/s)",
     "stance_slip_m": "stance slip (m)",
+    "step_height_m": "step height (m)",
 }
 """Name -> column heading. Foot separation: the left foot's origin minus the right's along the
 torso's lateral +y axis; a straight stance gives 0.074 m, and below 0 the feet have crossed.
-Stance slip: see stance_slip."""
+Stance slip and step height: see stance_slip and step_height."""
 
 STANCE_LOAD_N = 7.0
 """N: a foot is in stance while its sole bears at least this, a quarter of the robot's weight
 (2.9 kg, ../shared/reference/darwin-op-facts.md; the model's mass is checked against it)."""
+
+
+def _foot_rows(x: np.ndarray, k: int, pad: Any = None) -> np.ndarray:
+    """x [..., T, 2, *rest] (k = len(rest)) as one row of T + 1 periods per (leading index,
+    foot), flattened: [rows * (T + 1), *rest]. The extra period is `pad`, or a copy of the
+    last where pad is None."""
+    x = np.moveaxis(np.asarray(x), -1 - k, -2 - k)  # [..., 2, T, *rest]
+    t, rest = x.shape[-1 - k], x.shape[x.ndim - k :]
+    x = x.reshape(-1, t, *rest)
+    extra = x[:, -1:] if pad is None else np.full((x.shape[0], 1, *rest), pad, x.dtype)
+    return np.concatenate([x, extra], axis=1).reshape(-1, *rest)
+
+
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The runs of True along the time axis of mask bool[..., T, 2], per (leading index,
+    foot): (the _foot_rows index of each run's first period, of its last, the run's row, the
+    number of rows). The padding period (False) ends every run inside its row."""
+    flat = _foot_rows(mask, 0, pad=False)
+    edge = np.diff(flat.astype(np.int8), prepend=np.int8(0))
+    starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
+    width = mask.shape[-2] + 1
+    return starts, ends, starts // width, flat.size // width
 
 
 def stance_slip(soles: np.ndarray, foot_force: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -40,21 +63,36 @@ def stance_slip(soles: np.ndarray, foot_force: np.ndarray, active: np.ndarray) -
     foot's origin 33.5 mm above it, so that rocking on the sole moves it little. soles
     f[..., T, 2, 3], foot_force f[..., T, 2], active bool[..., T]; NaN where nothing was
     active."""
-    soles, force = np.asarray(soles, np.float64), np.asarray(foot_force)
     active = np.asarray(active, bool)
-    lead, t = active.shape[:-1], active.shape[-1]
-    stance = (force >= STANCE_LOAD_N) & active[..., None]  # [..., T, 2]
-    # rows (leading index, foot) of [T + 1]: the closing False ends every run inside its row
-    runs = np.moveaxis(stance, -1, -2).reshape(-1, t)
-    runs = np.concatenate([runs, np.zeros((runs.shape[0], 1), bool)], axis=1).ravel()
-    xy = np.moveaxis(soles[..., :2], -2, -3).reshape(-1, t, 2)
-    xy = np.concatenate([xy, xy[:, -1:]], axis=1).reshape(-1, 2)
-    edge = np.diff(runs.astype(np.int8), prepend=np.int8(0))
-    starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
+    stance = (np.asarray(foot_force) >= STANCE_LOAD_N) & active[..., None]
+    starts, ends, row, n_rows = _runs(stance)
+    xy = _foot_rows(np.asarray(soles, np.float64)[..., :2], 1)
     moved = np.linalg.norm(xy[ends] - xy[starts], axis=-1)
-    per_row = np.bincount(starts // (t + 1), weights=moved, minlength=runs.size // (t + 1))
-    total = per_row.reshape(*lead, 2).sum(-1)
-    return np.where(np.any(active, -1), total, np.nan)
+    total = np.bincount(row, weights=moved, minlength=n_rows).reshape(*active.shape[:-1], 2)
+    return np.where(np.any(active, -1), total.sum(-1), np.nan)
+
+
+def step_height(sole_height: np.ndarray, foot_force: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """f[...]: the mean over swings (runs of active periods whose foot_force is under
+    STANCE_LOAD_N), both feet, of the swing's peak sole height above that sole's lowest in the
+    stage (m), so that the sole's own offset and the ground's contact depth cancel. 0 for a
+    robot that never unloads a foot; NaN where nothing was active. sole_height f[..., T, 2]
+    (above the ground under the sole), foot_force f[..., T, 2], active bool[..., T]."""
+    active = np.asarray(active, bool)
+    h = np.asarray(sole_height, np.float64)
+    lowest = np.min(np.where(active[..., None], h, np.inf), axis=-2, keepdims=True)
+    swing = (np.asarray(foot_force) < STANCE_LOAD_N) & active[..., None]
+    starts, _, row, n_rows = _runs(swing)
+    lead = active.shape[:-1]
+    if starts.size == 0:
+        return np.where(np.any(active, -1), 0.0, np.nan)
+    # outside the swings -inf, so each reduceat span (to the next swing) peaks inside its own
+    clearance = _foot_rows(np.where(swing, h - lowest, -np.inf), 0)
+    peak = np.maximum.reduceat(clearance, starts)
+    total = np.bincount(row, weights=peak, minlength=n_rows).reshape(*lead, 2).sum(-1)
+    count = np.bincount(row, minlength=n_rows).reshape(*lead, 2).sum(-1)
+    mean = total / np.maximum(count, 1)
+    return np.where(np.any(active, -1), mean, np.nan)
 
 
 def _masked(x: np.ndarray, active: np.ndarray, reduce: Any, fill: float) -> np.ndarray:
@@ -66,9 +104,9 @@ def _masked(x: np.ndarray, active: np.ndarray, reduce: Any, fill: float) -> np.n
 
 def figures(rec: Any) -> dict[str, np.ndarray]:
     """The FIGURES of a recording with fields feet_torso f[..., T, 2, 3], soles f[..., T, 2, 3],
-    foot_force f[..., T, 2], leg_contact f[..., T], leg_force f[..., T], torque_limited
-    f[..., T], speed_limited f[..., T], joint_speed f[..., T, 2, 6] and active bool[..., T]
-    -> name: f[...] (NaN where nothing was active)."""
+    sole_height f[..., T, 2], foot_force f[..., T, 2], leg_contact f[..., T], leg_force
+    f[..., T], torque_limited f[..., T], speed_limited f[..., T], joint_speed f[..., T, 2, 6]
+    and active bool[..., T] -> name: f[...] (NaN where nothing was active)."""
     active = np.asarray(rec.active, bool)
     sep = np.asarray(rec.feet_torso)[..., 0, 1] - np.asarray(rec.feet_torso)[..., 1, 1]
     n = np.maximum(np.sum(active, -1), 1)
@@ -86,6 +124,7 @@ def figures(rec: Any) -> dict[str, np.ndarray]:
         "speed_limited_share": mean(rec.speed_limited),
         "peak_joint_speed": _masked(speed, active, np.max, -np.inf),
         "stance_slip_m": stance_slip(rec.soles, rec.foot_force, active),
+        "step_height_m": step_height(rec.sole_height, rec.foot_force, active),
     }
 
 

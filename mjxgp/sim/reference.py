@@ -34,7 +34,7 @@ from mjxgp.sim.physics import (
 )
 from mjxgp.sim.randomise import Perturbation, nominal, period_draws, perturb_c_model
 from mjxgp.sim.scenario import Scenario
-from mjxgp.sim.terrain import terrain_id
+from mjxgp.sim.terrain import height_np, terrain_id
 
 # The settings physics is checked against: a 1 ms step, a converged solver (100 iterations,
 # 50 line-search steps), Newton, and the robot as built (arms and head servo-held, not welded;
@@ -63,6 +63,7 @@ class StageResult:
     touch: np.ndarray  # bool[T, 2]
     foot_force: np.ndarray  # f[T, 2] touch sensor reading: the sole's normal force (N)
     soles: np.ndarray  # f[T, 2, 3] the soles' middles (RobotIndex.sole_sites)
+    sole_height: np.ndarray  # f[T, 2] the soles' middles above the ground under them
     active: np.ndarray  # bool[T] before the stage's fall or early stop
     # as in mjxgp.sim.rollout.Trajectory, per control period
     qpos: np.ndarray  # f[T, nq]
@@ -155,19 +156,26 @@ def _physics_period(
 
 
 def _period_row(
-    d: mujoco.MjData, idx: RobotIndex, cpg: Any, active: bool, inputs: Any, stats: list[tuple]
+    d: mujoco.MjData,
+    idx: RobotIndex,
+    terrain: str,
+    cpg: Any,
+    active: bool,
+    inputs: Any,
+    stats: list[tuple],
 ) -> dict[str, Any]:
     """One control period's recorded StageResult fields, from the state at its end and the
     per-step _servo_stats."""
     force, torque_share, speed_share, speed = zip(*stats, strict=True)
-    torso = idx.torso_body
+    torso, soles = idx.torso_body, d.site_xpos[idx.sole_sites].copy()
     return {
         "active": active,
         "com": d.subtree_com[torso].copy(),
         "feet": d.xpos[idx.foot_bodies].copy(),
         "touch": d.sensordata[idx.touch_adr] > cpg.touch_threshold,
         "foot_force": d.sensordata[idx.touch_adr].copy(),
-        "soles": d.site_xpos[idx.sole_sites].copy(),
+        "soles": soles,
+        "sole_height": soles[:, 2] - height_np(soles[:, 0], terrain),
         "qpos": d.qpos.copy(),
         "feet_torso": (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3),
         "inputs": np.asarray(inputs),
@@ -219,7 +227,7 @@ def simulate_stage(
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         invalid = invalid or bool(bad) or not finite
         done = done or not finite
-        for field, value in _period_row(d, idx, cpg, not done, inputs, stats).items():
+        for field, value in _period_row(d, idx, name, cpg, not done, inputs, stats).items():
             rec[field].append(value)
         if done:
             continue

@@ -65,6 +65,7 @@ class Trajectory:
     touch: jax.Array  # bool[N, S, T, 2]
     foot_force: jax.Array  # f32[N, S, T, 2] touch sensor reading: the sole's normal force (N)
     soles: jax.Array  # f32[N, S, T, 2, 3] the soles' middles (RobotIndex.sole_sites)
+    sole_height: jax.Array  # f32[N, S, T, 2] the soles' middles above the ground under them
     active: jax.Array  # bool[N, S, T] before the stage's fall or early stop
     qpos: jax.Array  # f32[N, S, T, nq] the whole state's positions (for rendering)
     feet_torso: jax.Array  # f32[N, S, T, 2, 3] foot origins in the torso frame
@@ -353,11 +354,12 @@ def end_period(
     )
 
 
-def period_record(pl: Plant, w: _World, inputs: jax.Array, stats: tuple) -> tuple:
+def period_record(pl: Plant, w: _World, inputs: jax.Array, stats: tuple, terrain) -> tuple:
     """One control period's Trajectory row (in field order), from the state at its end and
     the per-step servo_stats."""
     idx, cpg = pl.idx, pl.sim.cpg
     d, torso, feet = w.data, idx.torso_body, pl.feet
+    soles = d.site_xpos[idx.sole_sites]
     pos, xmat = d.xpos[torso], d.xmat[feet]
     force, torque_share, speed_share, speed = stats
     return (
@@ -366,7 +368,8 @@ def period_record(pl: Plant, w: _World, inputs: jax.Array, stats: tuple) -> tupl
         jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0]),
         d.sensordata[idx.touch_adr] > cpg.touch_threshold,
         d.sensordata[idx.touch_adr],
-        d.site_xpos[idx.sole_sites],
+        soles,
+        soles[:, 2] - height(soles[:, 0], terrain),
         ~w.done,
         d.qpos,
         (d.xpos[feet] - pos) @ d.xmat[torso],  # R^T (p - p_torso), row vectors
@@ -392,7 +395,7 @@ def control_period(
     d = w.data.replace(ctrl=w.data.ctrl.at[pl.leg_ctrl].set(q.ravel()))
     d, stats = substeps(pl, d, terrain)
     w = end_period(pl, d, d0, w, z, bad, terrain, max_forward)
-    return w, (period_record(pl, w, inputs, stats) if pl.record else None)
+    return w, (period_record(pl, w, inputs, stats, terrain) if pl.record else None)
 
 
 def robust_programs(
