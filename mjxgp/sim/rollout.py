@@ -354,7 +354,9 @@ def end_period(
     )
 
 
-def period_record(pl: Plant, w: _World, inputs: jax.Array, stats: tuple, terrain) -> tuple:
+def period_record(
+    pl: Plant, w: _World, inputs: jax.Array, stats: tuple, terrain: jax.Array
+) -> tuple:
     """One control period's Trajectory row (in field order), from the state at its end and
     the per-step servo_stats."""
     idx, cpg = pl.idx, pl.sim.cpg
