@@ -101,7 +101,8 @@ def _servo_stats(m: mujoco.MjModel, d: mujoco.MjData, idx: RobotIndex) -> tuple:
 
 _fallen = jax.jit(fallen, static_argnums=3)
 _period_draws = jax.jit(period_draws, static_argnums=(2, 3))
-_RECORDED = tuple(f.name for f in dataclasses.fields(StageResult))[4:]
+# recorded per control period; sole_height is computed once per stage from the soles
+_RECORDED = tuple(f.name for f in dataclasses.fields(StageResult)[4:] if f.name != "sole_height")
 
 
 def _read_sensors(
@@ -158,7 +159,6 @@ def _physics_period(
 def _period_row(
     d: mujoco.MjData,
     idx: RobotIndex,
-    terrain: str,
     cpg: Any,
     active: bool,
     inputs: Any,
@@ -175,7 +175,6 @@ def _period_row(
         "touch": d.sensordata[idx.touch_adr] > cpg.touch_threshold,
         "foot_force": d.sensordata[idx.touch_adr].copy(),
         "soles": soles,
-        "sole_height": soles[:, 2] - height_np(soles[:, 0], terrain),
         "qpos": d.qpos.copy(),
         "feet_torso": (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3),
         "inputs": np.asarray(inputs),
@@ -227,7 +226,7 @@ def simulate_stage(
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         invalid = invalid or bool(bad) or not finite
         done = done or not finite
-        for field, value in _period_row(d, idx, name, cpg, not done, inputs, stats).items():
+        for field, value in _period_row(d, idx, cpg, not done, inputs, stats).items():
             rec[field].append(value)
         if done:
             continue
@@ -236,10 +235,13 @@ def simulate_stage(
             fell = done = True
         elif scenario.max_forward_m is not None and disp[0] >= scenario.max_forward_m:
             done = True
+    recorded = {f: np.array(values) for f, values in rec.items()}
+    soles = recorded["soles"]
     return StageResult(
         forward=float(disp[0]),
         lateral=float(disp[1]),
         fell=fell,
         invalid=invalid,
-        **{f: np.array(values) for f, values in rec.items()},
+        sole_height=soles[..., 2] - height_np(soles[..., 0], name),
+        **recorded,
     )
