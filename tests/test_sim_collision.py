@@ -22,6 +22,7 @@ from mjxgp.sim.model import (
     robot_model,
 )
 from mjxgp.sim.physics import initial_data
+from mjxgp.sim.reference import leg_contact_force, leg_pairs
 
 CROSSED_ROLL = -0.48  # rad, both hips: the evolved champion of issue 10, feet moved inward
 
@@ -79,6 +80,26 @@ def test_standing_has_no_leg_contact_in_mujoco_c():
         d.qpos[idx.leg_qpos[side]] = 0.0
     mujoco.mj_forward(m, d)
     assert c_leg_contacts(m, d)[0].size == 0
+
+
+def test_reference_leg_force_is_the_leg_contacts_normal_force():
+    """The MuJoCo C replay's leg-leg force (a table lookup per contact) sums the normal forces
+    of the contacts that leg_leg names: positive with the legs crossed, none standing."""
+    m = default_model()
+    idx = robot_index(m)
+    pairs = leg_pairs(m, idx)
+    np.testing.assert_array_equal(
+        pairs[m.pair_geom1, m.pair_geom2], leg_leg(idx, m.pair_geom1, m.pair_geom2)
+    )
+    np.testing.assert_array_equal(pairs, pairs.T)
+    d = crossed(m)
+    mujoco.mj_step(m, d)
+    dist, force = c_leg_contacts(m, d)
+    assert force[dist < 0].sum() > 0.1
+    assert leg_contact_force(m, d, pairs) == pytest.approx(force[dist < 0].sum(), rel=1e-9)
+    d = initial_data(m, "flat", CPGConfig())
+    mujoco.mj_step(m, d)
+    assert leg_contact_force(m, d, pairs) == 0.0
 
 
 def test_leg_contacts_in_mjx():

@@ -82,24 +82,41 @@ def _controller(rhs, params, z, k, sensors, leg_range, cpg):
     return (*controller_step(rhs, params, z, k, sensors, leg_range, cpg), inputs)
 
 
-def leg_contact_force(m: mujoco.MjModel, d: mujoco.MjData, idx: RobotIndex) -> float:
-    """The summed normal force (N) of the contacts between the two legs."""
+def leg_pairs(m: mujoco.MjModel, idx: RobotIndex) -> np.ndarray:
+    """bool[ngeom, ngeom]: which geom pairs are between the two legs (leg_leg, tabulated once
+    per model: a step then looks its contacts up)."""
+    g = np.arange(m.ngeom)
+    return leg_leg(idx, g[:, None], g[None, :])
+
+
+def leg_contact_force(m: mujoco.MjModel, d: mujoco.MjData, pairs: np.ndarray) -> float:
+    """The summed normal force (N) of the contacts between the two legs (`pairs`: leg_pairs)."""
     total, f = 0.0, np.zeros(6)
     con = d.contact
-    for i in np.flatnonzero(leg_leg(idx, con.geom1, con.geom2) & (con.dist < 0)):
+    for i in np.flatnonzero(pairs[con.geom1, con.geom2] & (con.dist < 0)):
         mujoco.mj_contactForce(m, d, int(i), f)
         total += f[0]
     return total
 
 
-def _servo_stats(m: mujoco.MjModel, d: mujoco.MjData, idx: RobotIndex) -> tuple:
-    speed = np.abs(d.qvel[idx.leg_dof])
-    at_torque = np.abs(d.actuator_force[idx.leg_ctrl]) >= TORQUE_LIMIT_SHARE * idx.torque_limit
-    force = leg_contact_force(m, d, idx)
-    return force, at_torque.mean(), (speed >= idx.speed_limit).mean(), speed
+def _servo_stats(idx: RobotIndex, steps: list[tuple]) -> dict[str, Any]:
+    """A control period's servo and leg-contact fields of StageResult, from its physics steps'
+    (leg_contact_force, leg actuator forces f[2, 6], leg joint speeds f[2, 6])."""
+    force, actuator, qvel = (np.array(x) for x in zip(*steps, strict=True))
+    per_step = lambda a: a.reshape(len(a), -1).mean(axis=1)  # noqa: E731
+    speed = np.abs(qvel)
+    at_torque = np.abs(actuator) >= TORQUE_LIMIT_SHARE * idx.torque_limit
+    return {
+        "leg_contact": np.mean(force > 0),
+        "leg_force": force.max(),
+        "torque_limited": np.mean(per_step(at_torque)),
+        "speed_limited": np.mean(per_step(speed >= idx.speed_limit)),
+        "joint_speed": np.max(speed, axis=0),
+    }
 
 
 _fallen = jax.jit(fallen, static_argnums=3)
+_normalise_sensors = jax.jit(normalise_sensors, static_argnums=3)
 _period_draws = jax.jit(period_draws, static_argnums=(2, 3))
 # recorded per control period; sole_height is computed once per stage from the soles
 _RECORDED = tuple(f.name for f in dataclasses.fields(StageResult)[4:] if f.name != "sole_height")
@@ -128,8 +145,8 @@ def _read_sensors(
             accel += np.asarray(accel_noise)
         if p.noise[1] > 0:
             gyro += np.asarray(gyro_noise)
-    touch = jnp.asarray(d.sensordata[idx.touch_adr])
-    sensors = normalise_sensors(jnp.asarray(accel), jnp.asarray(gyro), touch, sim.cpg)
+    touch = d.sensordata[idx.touch_adr]
+    sensors = _normalise_sensors(accel, gyro, touch, sim.cpg)
     return (sensors if feedback else jnp.zeros_like(sensors)), arrival
 
 
@@ -137,6 +154,7 @@ def _physics_period(
     m: mujoco.MjModel,
     d: mujoco.MjData,
     idx: RobotIndex,
+    pairs: np.ndarray,
     tid: int,
     n_sub: int,
     q: Any,
@@ -144,16 +162,18 @@ def _physics_period(
 ) -> list[tuple]:
     """One control period's `n_sub` physics steps on terrain `tid`, advancing `d` in place: the
     command `q` f32[2, 6] reaches the servos before step `arrival`, the ground is placed
-    before each step. Returns _servo_stats per step."""
-    stats = []
+    before each step. Returns each step's _servo_stats input."""
+    steps = []
     for i in range(n_sub):
         if i == arrival:  # the command reaches the servos (at once without sim.robust)
             d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()
         place_ground(d, idx, tid)
         mujoco.mj_step(m, d)
-        stats.append(_servo_stats(m, d, idx))
+        steps.append(
+            (leg_contact_force(m, d, pairs), d.actuator_force[idx.leg_ctrl], d.qvel[idx.leg_dof])
+        )
     d.ctrl[idx.leg_ctrl.ravel()] = np.asarray(q).ravel()  # arrived by the period's end
-    return stats
+    return steps
 
 
 def _period_row(
@@ -162,11 +182,10 @@ def _period_row(
     cpg: Any,
     active: bool,
     inputs: Any,
-    stats: list[tuple],
+    steps: list[tuple],
 ) -> dict[str, Any]:
-    """One control period's recorded StageResult fields, from the state at its end and the
-    per-step _servo_stats."""
-    force, torque_share, speed_share, speed = zip(*stats, strict=True)
+    """One control period's recorded StageResult fields, from the state at its end and its
+    physics steps (_physics_period)."""
     torso, soles = idx.torso_body, d.site_xpos[idx.sole_sites].copy()
     return {
         "active": active,
@@ -178,11 +197,7 @@ def _period_row(
         "qpos": d.qpos.copy(),
         "feet_torso": (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3),
         "inputs": np.asarray(inputs),
-        "leg_contact": np.mean(np.asarray(force) > 0),
-        "leg_force": max(force),
-        "torque_limited": np.mean(torque_share),
-        "speed_limited": np.mean(speed_share),
-        "joint_speed": np.max(speed, axis=0),
+        **_servo_stats(idx, steps),
     }
 
 
@@ -203,6 +218,7 @@ def simulate_stage(
     the semantics of the MJX rollout's sim.robust worlds."""
     m = model if model is not None else build_model(sim)
     idx = robot_index(m)
+    pairs = leg_pairs(m, idx)
     name = scenario.terrains[stage]
     tid = terrain_id(name)
     p = None if perturbation is None else jax.tree.map(np.asarray, perturbation)
@@ -222,11 +238,11 @@ def simulate_stage(
         z, q, bad, inputs = _controller(rhs, params, z, np.int32(k), sensors, leg_range, cpg)
         if p is not None and k == p.push_step:  # the kick comes after the sensors were read
             d.qvel[0:2] += p.push
-        stats = _physics_period(m, d, idx, tid, n_sub, q, arrival)
+        steps = _physics_period(m, d, idx, pairs, tid, n_sub, q, arrival)
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         invalid = invalid or bool(bad) or not finite
         done = done or not finite
-        for field, value in _period_row(d, idx, cpg, not done, inputs, stats).items():
+        for field, value in _period_row(d, idx, cpg, not done, inputs, steps).items():
             rec[field].append(value)
         if done:
             continue

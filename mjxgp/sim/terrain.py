@@ -94,6 +94,10 @@ def contact_planes(points: jax.Array, terrain: jax.Array | int) -> tuple[jax.Arr
     return pos, quat
 
 
+_height = jax.jit(height)  # one compile per shape of x, not one per operation
+
+
 def height_np(x: np.ndarray, name: str) -> np.ndarray:
-    """Host-side height profile for plots and heightfields."""
-    return np.asarray(height(jnp.asarray(x, jnp.float32), terrain_id(name)))
+    """Host-side height profile (float32, as the MJX rollout's) for the MuJoCo C replay, plots
+    and heightfields."""
+    return np.asarray(_height(jnp.asarray(x, jnp.float32), terrain_id(name)))
