@@ -60,7 +60,6 @@ class StageResult:
     invalid: bool
     com: np.ndarray  # f[T, 3] centre of mass of the whole robot
     feet: np.ndarray  # f[T, 2, 3] foot body positions (left, right)
-    touch: np.ndarray  # bool[T, 2]
     foot_force: np.ndarray  # f[T, 2] touch sensor reading: the sole's normal force (N)
     soles: np.ndarray  # f[T, 2, 3] the soles' middles (RobotIndex.sole_sites)
     sole_height: np.ndarray  # f[T, 2] the soles' middles above the ground under them
@@ -179,7 +178,6 @@ def _physics_period(
 def _period_row(
     d: mujoco.MjData,
     idx: RobotIndex,
-    cpg: Any,
     active: bool,
     inputs: Any,
     steps: list[tuple],
@@ -191,7 +189,6 @@ def _period_row(
         "active": active,
         "com": d.subtree_com[torso].copy(),
         "feet": d.xpos[idx.foot_bodies].copy(),
-        "touch": d.sensordata[idx.touch_adr] > cpg.touch_threshold,
         "foot_force": d.sensordata[idx.touch_adr].copy(),
         "soles": soles,
         "qpos": d.qpos.copy(),
@@ -242,7 +239,7 @@ def simulate_stage(
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         invalid = invalid or bool(bad) or not finite
         done = done or not finite
-        for field, value in _period_row(d, idx, cpg, not done, inputs, steps).items():
+        for field, value in _period_row(d, idx, not done, inputs, steps).items():
             rec[field].append(value)
         if done:
             continue

@@ -62,8 +62,9 @@ class Trajectory:
     com: jax.Array  # f32[N, S, T, 3] whole-robot centre of mass
     feet: jax.Array  # f32[N, S, T, 2, 3] foot body origins (left, right)
     feet_yaw: jax.Array  # f32[N, S, T, 2] foot heading about +z (rad)
-    touch: jax.Array  # bool[N, S, T, 2]
-    foot_force: jax.Array  # f32[N, S, T, 2] touch sensor reading: the sole's normal force (N)
+    # touch sensor reading: the sole's normal force (N); the controller's touch is whether it
+    # exceeds cpg.touch_threshold (replay.Replay.touch)
+    foot_force: jax.Array  # f32[N, S, T, 2]
     soles: jax.Array  # f32[N, S, T, 2, 3] the soles' middles (RobotIndex.sole_sites)
     sole_height: jax.Array  # f32[N, S, T, 2] the soles' middles above the ground under them
     active: jax.Array  # bool[N, S, T] before the stage's fall or early stop
@@ -359,7 +360,7 @@ def period_record(
 ) -> tuple:
     """One control period's Trajectory row (in field order), from the state at its end and
     the per-step servo_stats."""
-    idx, cpg = pl.idx, pl.sim.cpg
+    idx = pl.idx
     d, torso, feet = w.data, idx.torso_body, pl.feet
     soles = d.site_xpos[idx.sole_sites]
     pos, xmat = d.xpos[torso], d.xmat[feet]
@@ -368,7 +369,6 @@ def period_record(
         d.subtree_com[torso],
         d.xpos[feet],
         jnp.arctan2(xmat[:, 1, 0], xmat[:, 0, 0]),
-        d.sensordata[idx.touch_adr] > cpg.touch_threshold,
         d.sensordata[idx.touch_adr],
         soles,
         soles[:, 2] - height(soles[:, 0], terrain),
