@@ -62,8 +62,8 @@ class Trajectory:
     com: jax.Array  # f32[N, S, T, 3] whole-robot centre of mass
     feet: jax.Array  # f32[N, S, T, 2, 3] foot body origins (left, right)
     feet_yaw: jax.Array  # f32[N, S, T, 2] foot heading about +z (rad)
-    # touch sensor reading: the sole's normal force (N); the controller's touch is whether it
-    # exceeds cpg.touch_threshold (replay.Replay.touch)
+    # touch sensor reading: the sole's normal force (N); the controller reads whether it
+    # exceeds cpg.touch_threshold (cpg.normalise_sensors)
     foot_force: jax.Array  # f32[N, S, T, 2]
     soles: jax.Array  # f32[N, S, T, 2, 3] the soles' middles (RobotIndex.sole_sites)
     sole_height: jax.Array  # f32[N, S, T, 2] the soles' middles above the ground under them
