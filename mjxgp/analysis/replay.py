@@ -35,6 +35,7 @@ from mjxgp.analysis.runs import Solution
 from mjxgp.gp import GPConfig
 from mjxgp.gp.tokens import N_OPEN_LOOP_INPUTS
 from mjxgp.sim import Evaluator, Scenario, SimConfig, gp_rhs, make_evaluator
+from mjxgp.sim.cpg import touching
 
 MIN_BATCH = 32
 
@@ -45,8 +46,8 @@ class Replay:
 
     fitness f[N]; forward, lateral f[N, S]; fell bool[N, S]; invalid bool[N];
     com f[N, S, T, 3]; feet f[N, S, T, 2, 3]; feet_yaw f[N, S, T, 2] (rad);
-    touch bool[N, S, T, 2] (the foot force past ``sim.cpg.touch_threshold``, as the controller
-    reads it); active bool[N, S, T]. T = control periods (``sim.cpg.control_dt``).
+    touch bool[N, S, T, 2] (``cpg.touching``: the feet as the controller reads them);
+    active bool[N, S, T]. T = control periods (``sim.cpg.control_dt``).
     """
 
     scenario: Scenario
@@ -196,7 +197,7 @@ def replay_mjx(
         com=tr.com,
         feet=tr.feet,
         feet_yaw=tr.feet_yaw,
-        touch=tr.foot_force > sim.cpg.touch_threshold,
+        touch=touching(tr.foot_force, sim.cpg),
         active=tr.active,
         qpos=tr.qpos,
         plausibility=plausibility.figures(tr),
@@ -317,7 +318,7 @@ def replay_reference(
         invalid=any(r.invalid for r in stages),
         com=tuple(r.com for r in stages),
         feet=tuple(r.feet for r in stages),
-        touch=tuple(r.foot_force > sim.cpg.touch_threshold for r in stages),
+        touch=tuple(touching(r.foot_force, sim.cpg) for r in stages),
         active=tuple(r.active for r in stages),
         qpos=tuple(r.qpos for r in stages),
         plausibility={k: np.array([f[k] for f in figs]) for k in plausibility.FIGURES},

@@ -153,6 +153,12 @@ def ramp(k: jax.Array, cfg: CPGConfig) -> jax.Array:
     return jnp.asarray(ramp_table(cfg))[jnp.minimum(k, cfg.ramp_steps)]
 
 
+def touching(foot_force: Any, cfg: CPGConfig) -> Any:
+    """bool[...]: which feet the controller reads as touching, from their touch sensors'
+    normal force f[...] (N; numpy or JAX)."""
+    return foot_force > cfg.touch_threshold
+
+
 def normalise_sensors(
     accel: jax.Array, gyro: jax.Array, touch: jax.Array, cfg: CPGConfig
 ) -> jax.Array:
@@ -161,7 +167,7 @@ def normalise_sensors(
 
     accel f32[3] m/s^2, gyro f32[3] rad/s (IMU site = torso frame), touch f32[2] N.
     """
-    touched = (touch > cfg.touch_threshold).astype(jnp.float32)
+    touched = touching(touch, cfg).astype(jnp.float32)
     return jnp.concatenate([accel / cfg.accel_range, gyro / cfg.gyro_range, touched])
 
 

@@ -184,13 +184,13 @@ def _period_row(
 ) -> dict[str, Any]:
     """One control period's recorded StageResult fields, from the state at its end and its
     physics steps (_physics_period)."""
-    torso, soles = idx.torso_body, d.site_xpos[idx.sole_sites].copy()
+    torso = idx.torso_body
     return {
         "active": active,
         "com": d.subtree_com[torso].copy(),
         "feet": d.xpos[idx.foot_bodies].copy(),
         "foot_force": d.sensordata[idx.touch_adr].copy(),
-        "soles": soles,
+        "soles": d.site_xpos[idx.sole_sites].copy(),
         "qpos": d.qpos.copy(),
         "feet_torso": (d.xpos[idx.foot_bodies] - d.xpos[torso]) @ d.xmat[torso].reshape(3, 3),
         "inputs": np.asarray(inputs),

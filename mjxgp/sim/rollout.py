@@ -62,9 +62,7 @@ class Trajectory:
     com: jax.Array  # f32[N, S, T, 3] whole-robot centre of mass
     feet: jax.Array  # f32[N, S, T, 2, 3] foot body origins (left, right)
     feet_yaw: jax.Array  # f32[N, S, T, 2] foot heading about +z (rad)
-    # touch sensor reading: the sole's normal force (N); the controller reads whether it
-    # exceeds cpg.touch_threshold (cpg.normalise_sensors)
-    foot_force: jax.Array  # f32[N, S, T, 2]
+    foot_force: jax.Array  # f32[N, S, T, 2] touch sensor reading: the sole's normal force (N)
     soles: jax.Array  # f32[N, S, T, 2, 3] the soles' middles (RobotIndex.sole_sites)
     sole_height: jax.Array  # f32[N, S, T, 2] the soles' middles above the ground under them
     active: jax.Array  # bool[N, S, T] before the stage's fall or early stop
