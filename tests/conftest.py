@@ -32,3 +32,48 @@ def smoke_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("smoke") / "run"
     assert main(["exp=smoke", f"out={out}"]) == 0
     return out
+
+
+@pytest.fixture
+def toy_physics(monkeypatch):
+    """`mjx.step` replaced, for one test, by a cheap stand-in with the same `mjx.Data`.
+
+    For tests of bookkeeping that does not depend on what the physics computes (which world a
+    batch slot holds, what follows it), where a real step would take a minute to compile for
+    every batch size. Each world's torso drifts at a velocity set by its controls, its own
+    velocity (so a push carries on), its model's randomisable fields and its terrain (which
+    also make some worlds sink until they fall), and its kinematics follow; `mjx.forward` is
+    the kinematics alone. NaN controls give NaN states. Evaluators built inside such a test
+    must not be used outside it."""
+    import jax.numpy as jnp
+    import mujoco
+    import numpy as np
+    from mujoco import mjx
+
+    def toy_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        planes = np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)  # as placed
+        setting = (
+            jnp.sum(m.body_mass)
+            + jnp.sum(m.dof_damping)
+            + jnp.sum(m.dof_armature)
+            + jnp.sum(m.dof_frictionloss)
+            + 0.01 * jnp.sum(m.actuator_gainprm[:, 0])
+            + jnp.sum(m.pair_friction[:, 0])
+            + jnp.sum(d.geom_xmat[planes, 2])  # the terrain under the robot
+            + jnp.sum(d.geom_xpos[planes, 2])
+        )
+        half = d.ctrl.shape[0] // 2
+        drive = jnp.sin(3.0 * jnp.sum(d.ctrl))
+        target = jnp.stack(
+            [
+                0.3 + 0.1 * drive + 0.2 * jnp.sin(50.0 * setting),
+                0.1 * jnp.tanh(jnp.sum(d.ctrl[:half]) - jnp.sum(d.ctrl[half:])),
+                -0.3 * jnp.maximum(jnp.sin(50.0 * setting + 2.0), 0.0),
+            ]
+        )
+        qvel = d.qvel.at[:3].set(0.9 * d.qvel[:3] + 0.1 * target)
+        qpos = d.qpos.at[:3].add(m.opt.timestep * qvel[:3])
+        return mjx.kinematics(m, d.replace(qpos=qpos, qvel=qvel, time=d.time + m.opt.timestep))
+
+    monkeypatch.setattr(mjx, "step", toy_step)
+    monkeypatch.setattr(mjx, "forward", mjx.kinematics)  # no dynamics to compute at a start

@@ -204,29 +204,32 @@ def test_aggregate_and_representative_are_consistent(evaluate, params, nom, unpe
     assert rep == int(np.argmin(np.abs(w.fitness[0] - r.fitness[0])))
 
 
-def test_compacting_finished_worlds_changes_no_perturbed_outcome(evaluate, params, nom):
+def test_compacting_finished_worlds_changes_no_perturbed_outcome(params, nom, toy_physics):
     """sim.compact_levels under sim.robust: each kind of perturbation in its own world, each
     pushed forward at its own period, and an early stop that 2 in 3 of the pushed worlds
-    reach, so the physics batch shrinks; every world's outcome is the full batch's (round-off
-    aside)."""
+    reach, so the physics batch shrinks (13 worlds, then 7); every world's outcome is the
+    full batch's. With conftest's toy physics, which reads each world's own model fields,
+    controls and velocity, so a slot that lost its world's model or command shows."""
+    full_batch = make_evaluator(SCENARIO, _sim(), rhs=_rhs)
     pushed = {}
     for j, kind in enumerate(KINDS):
         p = _one(nom, kind)
         push = jnp.asarray((0.4, 0.0), p.push.dtype)
         pushed[j + 1] = dataclasses.replace(p, push=push, push_step=jnp.int32(2 + 2 * j))
     pert = _batch(nom, pushed)
-    went = np.asarray(evaluate(params, pert).worlds.forward[0, 0, 1:])
+    went = np.asarray(full_batch(params, pert).worlds.forward[0, 0, 1:])
     early = dataclasses.replace(SCENARIO, max_forward_m=float(np.quantile(went, 1 / 3)))
     assert early.max_forward_m > 0, went
-    full = jax.device_get(evaluate.on(early)(params, pert))
+    full = jax.device_get(full_batch.on(early)(params, pert))
     sim = dataclasses.replace(_sim(), compact_levels=1)
     r = jax.device_get(make_evaluator(early, sim, rhs=_rhs)(params, pert))
     for f in ("fell", "invalid"):
         np.testing.assert_array_equal(getattr(r.worlds, f), getattr(full.worlds, f), err_msg=f)
-    for f in ("forward", "lateral", "fitness"):
+    for f in ("forward", "lateral", "fitness"):  # round-off: another batch size
         np.testing.assert_allclose(
-            getattr(r.worlds, f), getattr(full.worlds, f), atol=1e-4, err_msg=f
+            getattr(r.worlds, f), getattr(full.worlds, f), atol=1e-6, err_msg=f
         )
+    assert len(np.unique(np.round(full.worlds.forward, 4))) == K  # every world its own
     assert np.mean(full.worlds.forward >= early.max_forward_m) > 0.5
     assert 0.5 <= r.simulated < 0.95, r.simulated
 

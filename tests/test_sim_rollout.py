@@ -260,30 +260,25 @@ def test_capacities_halve_to_the_device_count_then_zero():
         SimConfig(compact_levels=-1)
 
 
-def test_compacting_finished_worlds_changes_no_outcome(
-    gp_programs, gp_all_terrains, all_terrains_evaluator
-):
-    """sim.compact_levels: the physics batch shrinks as worlds finish, and the outcomes are
-    those of the full batch (round-off aside: XLA vectorises another batch size differently).
-    On the 1 s stages no world falls, so the batch stays whole. With a 3 cm early stop, which
-    only individuals 3 and 6 reach (at different times on different terrains), populations
-    of them shrink it to half, and then to none when every world gets there; on the periods
-    that the full batch's record of each world's end gives."""
-    assert list(np.flatnonzero(gp_all_terrains.forward.min(axis=1) > 0.03)) == [3]
+def test_compacting_finished_worlds_changes_no_outcome(gp_programs, toy_physics):
+    """sim.compact_levels: the physics batch shrinks as worlds finish, and every world's
+    outcome is the full batch's. With conftest's toy physics (the bookkeeping does not depend
+    on the physics, and a real step compiles once per batch size) the worlds fall or reach
+    the early stop at their own times on their own terrains; the batch goes from 48 worlds to
+    24, and to none once all have finished, and the share of world-periods simulated is the
+    one that the full batch's record of each world's end gives."""
+    full_batch = make_evaluator(ALL_TERRAINS, record=True)
     compacting = make_evaluator(ALL_TERRAINS, SimConfig(compact_levels=1))
-    early = dataclasses.replace(ALL_TERRAINS, max_forward_m=0.03)
-    pick = lambda rows: jax.tree.map(lambda a: a[np.array(rows)], gp_programs)  # noqa: E731
-    for scenario, programs, shares in (
-        (ALL_TERRAINS, gp_programs, (1.0, 1.0)),
-        (early, pick([3, 3, 3, 6, 6, 6, 0, 7]), (0.5, 0.95)),  # 12 worlds never finish
-        (early, pick([3, 3, 3, 3, 6, 6, 6, 6]), (0.1, 0.75)),
-    ):
-        full = jax.device_get(all_terrains_evaluator.on(scenario)(programs))
-        r = jax.device_get(compacting.on(scenario)(programs))
+    went = jax.device_get(full_batch(gp_programs)).forward
+    shares = []
+    for stop in (0.8, *np.quantile(went, [0.3, 0.05])):
+        scenario = dataclasses.replace(ALL_TERRAINS, max_forward_m=float(stop))
+        full = jax.device_get(full_batch.on(scenario)(gp_programs))
+        r = jax.device_get(compacting.on(scenario)(gp_programs))
         for f in ("fell", "invalid"):
             np.testing.assert_array_equal(getattr(r, f), getattr(full, f), err_msg=f)
-        for f in ("forward", "lateral", "fitness"):
-            np.testing.assert_allclose(getattr(r, f), getattr(full, f), atol=1e-3, err_msg=f)
+        for f in ("forward", "lateral", "fitness"):  # round-off: another batch size
+            np.testing.assert_allclose(getattr(r, f), getattr(full, f), atol=1e-6, err_msg=f)
         # live worlds before each period, from the full batch's record; capacities 48, 24, 0
         active = full.trajectory.active.reshape(-1, full.trajectory.active.shape[-1])
         live = [active.shape[0], *np.sum(active, axis=0)[:-1]]
@@ -293,4 +288,8 @@ def test_compacting_finished_worlds_changes_no_outcome(
                 level += 1
             simulated += sizes[level]
         assert r.simulated == pytest.approx(simulated / active.size, rel=1e-6)
-        assert shares[0] <= r.simulated <= shares[1], r.simulated
+        shares.append(float(r.simulated))
+    assert 0.3 < shares[2] < shares[1] < min(shares[0], 0.9), shares  # every capacity used
+    assert not np.any(active[:, -1])  # at the lowest stop every world finished
+    assert np.any(full.fell) and not np.all(full.fell)
+    assert len(np.unique(np.round(full.forward, 4))) > 10  # worlds of their own
