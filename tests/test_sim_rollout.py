@@ -22,6 +22,7 @@ import pytest
 from mjxgp.analysis import plausibility
 from mjxgp.gp import GPConfig, init_population, lower, parse, parse_population
 from mjxgp.sim import SCENARIOS, TERRAINS, Scenario, SimConfig, gait, make_evaluator
+from mjxgp.sim.cpg import touching
 from mjxgp.sim.fitness import fitness
 from mjxgp.sim.reference import simulate_stage
 from mjxgp.sim.rollout import capacities, lowered_rhs
@@ -172,7 +173,7 @@ def test_population_rollout_on_every_terrain(gp_all_terrains):
     assert r.trajectory.foot_force.shape == (N, s, steps, 2)
     # the seeds stand during the first second of their ramp on every terrain
     assert not r.fell[:2].any() and not r.invalid[:2].any()
-    assert np.all(r.trajectory.foot_force[:2, :, -1] > SimConfig().cpg.touch_threshold)
+    assert np.all(touching(r.trajectory.foot_force[:2, :, -1], SimConfig().cpg))
     # the centre of mass starts above the stage's own ground: 5.5 cm higher on the plateaus
     z0 = r.trajectory.com[0, :, 0, 2]
     assert z0[TERRAINS.index("down")] - z0[TERRAINS.index("flat")] == pytest.approx(
@@ -199,9 +200,10 @@ def test_sensors_once_per_period_change_only_round_off(gp_programs, gp_all_terra
     ok = ~gp_all_terrains.invalid  # the exploding individual is restarted, not compared
     np.testing.assert_allclose(b.qpos[ok, :, :t], a.qpos[ok], atol=1e-5)
     np.testing.assert_allclose(b.inputs[ok, :, :t], a.inputs[ok], atol=1e-5)  # sensors read
-    touch = SimConfig().cpg.touch_threshold
-    np.testing.assert_array_equal(b.foot_force[:, :, :t] > touch, a.foot_force > touch)
-    assert np.any(a.foot_force > touch) and np.ptp(a.qpos[0, 0, :, 0]) > 1e-4  # read, and it moved
+    cpg = SimConfig().cpg
+    touched = touching(a.foot_force, cpg)
+    np.testing.assert_array_equal(touching(b.foot_force[:, :, :t], cpg), touched)
+    assert np.any(touched) and np.ptp(a.qpos[0, 0, :, 0]) > 1e-4  # read, and it moved
 
 
 SHARDED = textwrap.dedent(
