@@ -206,19 +206,22 @@ def test_aggregate_and_representative_are_consistent(evaluate, params, nom, unpe
 
 def test_compacting_finished_worlds_changes_no_perturbed_outcome(params, nom, toy_physics):
     """sim.compact_levels under sim.robust: each kind of perturbation in its own world, each
-    pushed forward at its own period, and an early stop that 2 in 3 of the pushed worlds
-    reach, so the physics batch shrinks (13 worlds, then 7); every world's outcome is the
-    full batch's. With conftest's toy physics, which reads each world's own model fields,
-    controls and velocity, so a slot that lost its world's model or command shows."""
+    pushed forward at its own period and speed, and an early stop that most worlds reach, some
+    well before the end, so the physics batch shrinks (13 worlds, then 7); every world's
+    outcome is the full batch's. With conftest's toy physics, which reads each world's own
+    model fields, controls and velocity, so a slot that lost its world's model or command
+    shows."""
     full_batch = make_evaluator(SCENARIO, _sim(), rhs=_rhs)
     pushed = {}
     for j, kind in enumerate(KINDS):
         p = _one(nom, kind)
-        push = jnp.asarray((0.4, 0.0), p.push.dtype)
+        push = jnp.asarray((0.4 + 0.05 * j, 0.0), p.push.dtype)
         pushed[j + 1] = dataclasses.replace(p, push=push, push_step=jnp.int32(2 + 2 * j))
     pert = _batch(nom, pushed)
-    went = np.asarray(full_batch(params, pert).worlds.forward[0, 0, 1:])
-    early = dataclasses.replace(SCENARIO, max_forward_m=float(np.quantile(went, 1 / 3)))
+    went = np.asarray(full_batch(params, pert).worlds.forward[0, 0])
+    assert len(np.unique(np.round(went, 4))) == K, went  # every world its own
+    stop = 0.8 * np.quantile(went[1:], 1 / 3)  # most reach it, some well before the end
+    early = dataclasses.replace(SCENARIO, max_forward_m=float(stop))
     assert early.max_forward_m > 0, went
     full = jax.device_get(full_batch.on(early)(params, pert))
     sim = dataclasses.replace(_sim(), compact_levels=1)
@@ -229,7 +232,6 @@ def test_compacting_finished_worlds_changes_no_perturbed_outcome(params, nom, to
         np.testing.assert_allclose(
             getattr(r.worlds, f), getattr(full.worlds, f), atol=1e-6, err_msg=f
         )
-    assert len(np.unique(np.round(full.worlds.forward, 4))) == K  # every world its own
     assert np.mean(full.worlds.forward >= early.max_forward_m) > 0.5
     assert 0.5 <= r.simulated < 0.95, r.simulated
 
