@@ -78,7 +78,7 @@ def toy_physics(monkeypatch):
         return toy_kinematics(m, d.replace(qpos=qpos, qvel=qvel, time=d.time + m.opt.timestep))
 
     def toy_kinematics(m: mjx.Model, d: mjx.Data) -> mjx.Data:
-        root = 1  # the robot's free-joint body, whose frame is at qpos[:3]
+        root = int(np.asarray(m.jnt_bodyid)[0])  # the free joint's body: its frame is qpos[:3]
         robot = np.asarray(m.body_rootid) == root
         geoms, sites = robot[np.asarray(m.geom_bodyid)], robot[np.asarray(m.site_bodyid)]
         shift = d.qpos[:3] - d.xpos[root]
