@@ -97,47 +97,6 @@ tar czf "$OUT/robust_issue12_$EXP.tar.gz" -C runs "robust_issue12_$EXP"
 pack_jax_cache  # carried next time as .jaxcache, it saves the recompiles
 
 echo "=== summary (${SECONDS}s)"
-"$PY" - "$DIR" "${NAMES[@]}" <<'PYEOF'
-import json, statistics, sys
-from collections import defaultdict
-from pathlib import Path
-
-from mjxgp.runfolder import read_jsonl, read_summary
-
-folder, names = Path(sys.argv[1]), sys.argv[2:]
-print(f"{folder.name}: 'walk' = share of (individual, world) with no fall and no v_nan in "
-      "MuJoCo C at the accurate reference; held-out = the transfer worlds, 1 = unperturbed")
-for name in names:
-    run = folder / name
-    summary = read_summary(run) or {}
-    by_card = defaultdict(list)
-    for m in read_jsonl(run / "metrics.jsonl") if (run / "metrics.jsonl").exists() else []:
-        by_card[m["device"]].append(m["seconds"])
-    secs = ", ".join(f"{statistics.median(s):.2f} s/gen on {c} ({len(s)} gens)"
-                     for c, s in by_card.items()) or "no generation yet"
-    print(f"--- {name}: {summary.get('generations', 0)} generations"
-          f"{'' if summary.get('finished') else ' (not finished)'}; {secs}")
-    tf = folder / f"transfer_{name}.json"
-    if not tf.exists():
-        print("    transfer: not run yet")
-        continue
-    t = json.loads(tf.read_text())["transfer"]
-    for kind in ("perturbed", "unperturbed"):
-        s = t[kind]
-        worlds = f"{t['worlds']} held-out" if kind == "perturbed" else "1 unperturbed"
-        print(f"    generation bests ({t['individuals']}, {t['distinct']} distinct) x {worlds}: "
-              f"walk {100 * s['walk_rate']:.0f} %, median forward {s['median_forward_m']:.3f} m, "
-              f"|lateral| median {s['median_abs_lateral_m']:.3f} m, p90 "
-              f"{s['p90_abs_lateral_m']:.3f} m")
-    gens = [b["generation"] for b in read_jsonl(run / "best.jsonl") if b["controller"] == 1]
-    for champ in summary.get("best", []):  # the champion is its generation's best
-        if champ["controller"] != 1 or champ["generation"] not in gens:
-            continue
-        i, per = gens.index(champ["generation"]), t["per_individual"]
-        print(f"    champion (generation {champ['generation']}, fitness {champ['fitness']:.3f}): "
-              f"walk {100 * per['walk_rate'][i]:.0f} % of held-out, median forward "
-              f"{per['median_forward_m'][i]:.3f} m; unperturbed forward "
-              f"{per['forward_m'][i][0]:.3f} m, {'walks' if per['unperturbed_walked'][i] else 'falls'}")
-PYEOF
+"$PY" experiments/device/robust_compare_table.py "$DIR" "${NAMES[@]}"
 case $status in 0) echo "finished" ;; 75) echo "work left: call again" ;; *) echo "failed: $status" ;; esac
 exit "$status"

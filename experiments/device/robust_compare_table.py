@@ -1,0 +1,90 @@
+"""The table of issue 12's comparison, from its folder: one run folder per name (the paper's
+single evaluation, sim.robust.k=...) and each one's transfer_<name>.json from
+`python -m mjxgp.bench parts=[transfer]`.
+
+    python experiments/device/robust_compare_table.py runs/robust_issue12_flat paper k8
+
+robust_compare_issue12.sh prints it last; it needs no GPU and reads only small files."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+from mjxgp.runfolder import read_jsonl, read_summary
+
+
+def seconds_per_generation(run: Path) -> str:
+    """'<median> s/gen on <device> (<n> gens)' for each device the run's generations ran on."""
+    by_card: dict[str, list[float]] = defaultdict(list)
+    metrics = run / "metrics.jsonl"
+    for m in read_jsonl(metrics) if metrics.exists() else []:
+        by_card[m["device"]].append(m["seconds"])
+    return (
+        ", ".join(
+            f"{statistics.median(s):.2f} s/gen on {card} ({len(s)} gens)"
+            for card, s in by_card.items()
+        )
+        or "no generation yet"
+    )
+
+
+def transfer_lines(run: Path, transfer: dict, summary: dict) -> list[str]:
+    """The generation bests' walk rate, forward and lateral figures, then the champion's."""
+    lines = []
+    for kind in ("perturbed", "unperturbed"):
+        s = transfer[kind]
+        worlds = f"{transfer['worlds']} held-out" if kind == "perturbed" else "1 unperturbed"
+        lines.append(
+            f"    generation bests ({transfer['individuals']}, {transfer['distinct']} distinct)"
+            f" x {worlds}: walk {100 * s['walk_rate']:.0f} %, median forward "
+            f"{s['median_forward_m']:.3f} m, |lateral| median {s['median_abs_lateral_m']:.3f} m,"
+            f" p90 {s['p90_abs_lateral_m']:.3f} m"
+        )
+    gens = [b["generation"] for b in read_jsonl(run / "best.jsonl") if b["controller"] == 1]
+    per = transfer["per_individual"]
+    for champ in summary.get("best", []):  # the champion is its generation's best
+        if champ["controller"] != 1 or champ["generation"] not in gens:
+            continue
+        i = gens.index(champ["generation"])
+        lines.append(
+            f"    champion (generation {champ['generation']}, fitness {champ['fitness']:.3f}): "
+            f"walk {100 * per['walk_rate'][i]:.0f} % of held-out, median forward "
+            f"{per['median_forward_m'][i]:.3f} m; unperturbed forward "
+            f"{per['forward_m'][i][0]:.3f} m, "
+            f"{'walks' if per['unperturbed_walked'][i] else 'falls'}"
+        )
+    return lines
+
+
+def table(folder: Path, names: list[str]) -> list[str]:
+    """The comparison's lines for the runs `names` under `folder`."""
+    lines = [
+        f"{folder.name}: 'walk' = share of (individual, world) with no fall and no v_nan in "
+        "MuJoCo C at the accurate reference; held-out = the transfer worlds, 1 = unperturbed"
+    ]
+    for name in names:
+        run = folder / name
+        if not run.is_dir():
+            raise SystemExit(f"{run}: no such run folder")
+        summary = read_summary(run) or {}
+        lines.append(
+            f"--- {name}: {summary.get('generations', 0)} generations"
+            f"{'' if summary.get('finished') else ' (not finished)'}; "
+            f"{seconds_per_generation(run)}"
+        )
+        tf = folder / f"transfer_{name}.json"
+        if tf.exists():
+            lines += transfer_lines(run, json.loads(tf.read_text())["transfer"], summary)
+        else:
+            lines.append("    transfer: not run yet")
+    return lines
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 3:
+        raise SystemExit(__doc__)
+    print("\n".join(table(Path(sys.argv[1]), sys.argv[2:])))
