@@ -57,7 +57,8 @@ def test_a_queue_starts_no_run_without_the_time_for_one(tmp_path: Path) -> None:
     assert not (tmp_path / "runs" / "first").exists()
 
 
-def test_the_robust_comparison_table_reads_the_committed_pilot() -> None:
+@pytest.mark.parametrize("seed", ["seed3", "seed4"])
+def test_the_robust_comparison_table_reads_the_committed_pilot(seed: str) -> None:
     """robust_compare_issue12.sh's last step, on the CPU pilot in experiments/results: each
     run's line, its transfer figures as stored, and a clear error for a missing run."""
     import importlib.util
@@ -69,13 +70,14 @@ def test_the_robust_comparison_table_reads_the_committed_pilot() -> None:
     )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    folder = root / "experiments/results/robust_pilot_cpu_issue12"
+    folder = root / "experiments/results/robust_pilot_cpu_issue12" / seed
     lines = mod.table(folder, ["paper", "k4"])
     assert (folder / "summary.txt").read_text().splitlines()[1:] == lines[1:]
     k4 = json.loads((folder / "transfer_k4.json").read_text())["transfer"]
+    champion = json.loads((folder / "k4/summary.json").read_text())["best"][0]["generation"]
     block = lines[lines.index(next(x for x in lines if x.startswith("--- k4"))) :]
     assert f"walk {100 * k4['perturbed']['walk_rate']:.0f} %" in block[1]
     assert "12 generations;" in block[0] and "s/gen on cpu (12 gens)" in block[0]
-    assert block[-1].startswith("    champion (generation 10")
+    assert block[-1].startswith(f"    champion (generation {champion},")
     with pytest.raises(SystemExit, match="no such run folder"):
         mod.table(folder, ["k8"])
