@@ -961,6 +961,14 @@ def _fidelity_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
     return lines
 
 
+def transfer_figures(t: dict[str, float]) -> str:
+    """One line of a transfer result's `perturbed` or `unperturbed` figures."""
+    return (
+        f"walk rate {100 * t['walk_rate']:.0f} %, median forward {t['median_forward_m']:.3f} m,"
+        f" |lateral| median {t['median_abs_lateral_m']:.3f} m, p90 {t['p90_abs_lateral_m']:.3f} m"
+    )
+
+
 def _transfer_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
     ref = res["config"]["reference"]
     lines = [
@@ -968,13 +976,8 @@ def _transfer_rows(r: dict[str, Any], res: dict[str, Any]) -> list[str]:
         f"{ref['iterations']}/{ref['ls_iterations']}: {r['individuals']} individuals"
     ]
     for name in ("unperturbed", "perturbed"):
-        t = r[name]
         worlds = f"{r['worlds']} held-out worlds" if name == "perturbed" else "1 world"
-        lines.append(
-            f"  {name:<11} ({worlds}): walk rate {100 * t['walk_rate']:.0f} %, median "
-            f"forward {t['median_forward_m']:.3f} m, |lateral| median "
-            f"{t['median_abs_lateral_m']:.3f} m, p90 {t['p90_abs_lateral_m']:.3f} m"
-        )
+        lines.append(f"  {name:<11} ({worlds}): {transfer_figures(r[name])}")
     return lines
 
 

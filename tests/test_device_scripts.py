@@ -76,7 +76,7 @@ def test_the_robust_comparison_table_reads_the_committed_pilot(seed: str) -> Non
     k4 = json.loads((folder / "transfer_k4.json").read_text())["transfer"]
     champion = json.loads((folder / "k4/summary.json").read_text())["best"][0]["generation"]
     block = lines[lines.index(next(x for x in lines if x.startswith("--- k4"))) :]
-    assert f"walk {100 * k4['perturbed']['walk_rate']:.0f} %" in block[1]
+    assert f"walk rate {100 * k4['perturbed']['walk_rate']:.0f} %" in block[1]
     assert "12 generations;" in block[0] and "s/gen on cpu (12 gens)" in block[0]
     assert block[-1].startswith(f"    champion (generation {champion},")
     with pytest.raises(SystemExit, match="no such run folder"):

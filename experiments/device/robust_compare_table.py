@@ -14,6 +14,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from mjxgp.bench import transfer_figures
 from mjxgp.runfolder import read_jsonl, read_summary
 
 
@@ -36,13 +37,10 @@ def transfer_lines(run: Path, transfer: dict, summary: dict) -> list[str]:
     """The generation bests' walk rate, forward and lateral figures, then the champion's."""
     lines = []
     for kind in ("perturbed", "unperturbed"):
-        s = transfer[kind]
         worlds = f"{transfer['worlds']} held-out" if kind == "perturbed" else "1 unperturbed"
         lines.append(
             f"    generation bests ({transfer['individuals']}, {transfer['distinct']} distinct)"
-            f" x {worlds}: walk {100 * s['walk_rate']:.0f} %, median forward "
-            f"{s['median_forward_m']:.3f} m, |lateral| median {s['median_abs_lateral_m']:.3f} m,"
-            f" p90 {s['p90_abs_lateral_m']:.3f} m"
+            f" x {worlds}: {transfer_figures(transfer[kind])}"
         )
     gens = [b["generation"] for b in read_jsonl(run / "best.jsonl") if b["controller"] == 1]
     per = transfer["per_individual"]
