@@ -186,16 +186,26 @@ def mjx_replay_section(run: Run, rr: RunReplay) -> list[str]:
             "layout unknown)"
         )
         trained_on = run.device or "an unrecorded device"
-        md.append(
-            f"Largest |replayed - stored fitness| over the best individuals, replayed {how}: "
-            f"{err:.2e}. Trained on {trained_on}, replayed on {device_kind()}"
-            + (
-                "."
-                if run.trained_here()
-                else " (a different device: its float round-off differs, and a walking robot "
-                "amplifies that, so expect differences of centimetres, mostly lateral)."
+        robust = run.cfg.sim.robust
+        if robust.enabled:  # a replay is the unperturbed world, not the worlds it was scored in
+            md.append(
+                f"This run selected on `sim.robust`: a stored fitness is eq. 8 aggregated "
+                f"({robust.aggregate}) over the k = {robust.k} perturbed worlds of its "
+                "generation, and these replays are the unperturbed world, so the two differ "
+                f"by design (largest |replayed - stored| {err:.2e}, replayed {how}). How the "
+                "best walk in perturbed worlds: `python -m mjxgp.bench parts=[transfer]`."
             )
-        )
+        else:
+            md.append(
+                f"Largest |replayed - stored fitness| over the best individuals, replayed {how}: "
+                f"{err:.2e}. Trained on {trained_on}, replayed on {device_kind()}"
+                + (
+                    "."
+                    if run.trained_here()
+                    else " (a different device: its float round-off differs, and a walking robot "
+                    "amplifies that, so expect differences of centimetres, mostly lateral)."
+                )
+            )
     else:
         md.append("Replay duration differs from the run's: stored fitnesses are not comparable.")
     return md + ["", checks.displacement_rows(rr.solutions, rp), ""]

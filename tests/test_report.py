@@ -122,3 +122,33 @@ def test_seed_comparison_warns_of_a_round_off_sized_seed_drift() -> None:
     tiny, paper_like = section(-0.004), section(0.035)
     assert "lateral drift -2400%" in tiny and "says little" in tiny
     assert "lateral drift -186%" in paper_like and "says little" not in paper_like
+
+
+def test_a_robust_run_s_replay_is_not_called_a_repeat_of_its_stored_fitness() -> None:
+    """With sim.robust a stored fitness aggregates perturbed worlds and the replay is the
+    unperturbed one: the report says so instead of reporting a reproduction error."""
+    from mjxgp.sim import Scenario
+    from mjxgp.sim.randomise import RobustConfig
+
+    def section(robust: RobustConfig) -> str:
+        sc = Scenario(duration_s=1.0)
+        rp = SimpleNamespace(
+            scenario=sc,
+            forward=np.array([[0.7]]),
+            lateral=np.array([[0.1]]),
+            fell=np.zeros((1, 1), bool),
+            invalid=np.zeros(1, bool),
+            fitness=np.array([0.6]),
+        )
+        sols = (SimpleNamespace(label="run0 c1", fitness=0.9),)
+        rr = SimpleNamespace(replay=rp, n_best=1, solutions=sols, layout_known=True)
+        cfg = SimpleNamespace(scenario=sc, sim=SimpleNamespace(robust=robust))
+        run = SimpleNamespace(cfg=cfg, device="cpu", trained_here=lambda: True)
+        return "\n".join(report.mjx_replay_section(run, rr))
+
+    plain = section(RobustConfig())
+    assert "Largest |replayed - stored fitness| over the best individuals" in plain
+    assert "3.00e-01" in plain and "by design" not in plain
+    robust = section(RobustConfig(enabled=True, k=4))
+    assert "by design" in robust and "k = 4 perturbed worlds" in robust and "(mean)" in robust
+    assert "3.00e-01" in robust and "Largest |replayed" not in robust
