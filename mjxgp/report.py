@@ -185,7 +185,6 @@ def mjx_replay_section(run: Run, rr: RunReplay) -> list[str]:
             else "in a small batch, not the training's layout (training_layout off, or the "
             "layout unknown)"
         )
-        trained_on = run.device or "an unrecorded device"
         robust = run.cfg.sim.robust
         if robust.enabled:  # a replay is the unperturbed world, not the worlds it was scored in
             md.append(
@@ -196,6 +195,7 @@ def mjx_replay_section(run: Run, rr: RunReplay) -> list[str]:
                 "best walk in perturbed worlds: `python -m mjxgp.bench parts=[transfer]`."
             )
         else:
+            trained_on = run.device or "an unrecorded device"
             md.append(
                 f"Largest |replayed - stored fitness| over the best individuals, replayed {how}: "
                 f"{err:.2e}. Trained on {trained_on}, replayed on {device_kind()}"
