@@ -437,7 +437,10 @@ def plausibility_section(rows: Sequence[str]) -> list[str]:
         "speed, and the stance slip: how far the soles' middles move over their stances (while a "
         f"sole bears at least {plausibility.STANCE_LOAD_N:g} N, a quarter of the weight), near 0 "
         "for a gait that steps and large for one that shuffles its loaded feet along the ground, "
-        "and the step height: the mean peak of the soles above their lowest over the swings.",
+        "the step height: the mean peak of the soles above their lowest over the swings, and "
+        "the lowest point above the ground of any body part but the feet (only the soles "
+        "collide with the ground in the model, so negative = a knee, a hand or the torso in "
+        "the ground).",
         "",
         *plausibility.table_head(["solution", "stage", "engine"]),
         *rows,

@@ -21,7 +21,12 @@ def _rec(t=6):
         speed_limited=np.zeros(t),
         joint_speed=np.ones((t, 2, 6)),
         active=np.ones(t, bool),
+        clearance=np.full(t, 0.03),  # the lowest part but the soles 3 cm above the ground
     )
+
+
+def _figures(rec):
+    return plausibility.figures(rec, rec.clearance)
 
 
 def _cells(fig) -> dict[str, str]:
@@ -29,11 +34,12 @@ def _cells(fig) -> dict[str, str]:
 
 
 def test_straight_stance_is_plausible():
-    fig = plausibility.figures(_rec())
+    fig = _figures(_rec())
     assert fig["min_foot_separation_m"] == np.float64(0.074)
     assert fig["leg_contact_share"] == 0 and fig["peak_joint_speed"] == 1
     assert fig["stance_slip_m"] == 0 and fig["step_height_m"] == 0  # no foot ever unloads
-    assert not plausibility.crossed(fig)
+    assert not plausibility.crossed(fig) and not plausibility.in_ground(fig)
+    assert _cells(fig)["min_body_clearance_m"] == "+0.030"
 
 
 def test_stance_slip_counts_loaded_feet_that_slide_not_steps():
@@ -44,11 +50,11 @@ def test_stance_slip_counts_loaded_feet_that_slide_not_steps():
     rec.foot_force[:, 0] = [14.0, 0.0, 0.5, 14.0, 20.0, 14.0, 0.0, 14.0]
     rec.soles[:, 1, 0] = [0.0, 0.01, 0.0, 0.01, 0.0, 0.01, 0.0, 0.01]
     rec.active[7] = False
-    fig = plausibility.figures(rec)
+    fig = _figures(rec)
     np.testing.assert_allclose(fig["stance_slip_m"], 0.02 + 0.0)  # rocking ends where it began
     rec.foot_force[1:3, 0] = plausibility.STANCE_LOAD_N  # loaded at the threshold: one stance
-    np.testing.assert_allclose(plausibility.figures(rec)["stance_slip_m"], 0.07)
-    assert _cells(plausibility.figures(rec))["stance_slip_m"] == "0.070"
+    np.testing.assert_allclose(_figures(rec)["stance_slip_m"], 0.07)
+    assert _cells(_figures(rec))["stance_slip_m"] == "0.070"
 
 
 def test_step_height_is_the_mean_swing_peak_above_the_lowest_sole():
@@ -60,7 +66,7 @@ def test_step_height_is_the_mean_swing_peak_above_the_lowest_sole():
     rec.sole_height[:, 1] = [0.003, 0.003, 0.003, 0.003, 0.003, 0.003, 0.013, 0.003, 0.5]
     rec.foot_force[:, 1] = [14.0, 14.0, 14.0, 14.0, 14.0, 14.0, 0.0, 14.0, 0.0]
     rec.active[8] = False
-    fig = plausibility.figures(rec)
+    fig = _figures(rec)
     np.testing.assert_allclose(fig["step_height_m"], (0.02 + 0.04 + 0.01) / 3)
     assert _cells(fig)["step_height_m"] == "0.023"
 
@@ -81,7 +87,7 @@ def test_crossing_and_limits_count_only_while_active():
     rec.torque_limited[:2] = 0.5
     rec.joint_speed[3, 1, 2] = 13.0
     rec.active[5] = False
-    fig = plausibility.figures(rec)
+    fig = _figures(rec)
     np.testing.assert_allclose(fig["min_foot_separation_m"], -0.05 + 0.037)
     np.testing.assert_allclose(fig["leg_contact_share"], 0.4 / 5)
     assert fig["peak_leg_force_n"] == 3.0 and fig["peak_joint_speed"] == 13.0
@@ -97,9 +103,60 @@ def test_batched_and_never_active():
         **{k: np.stack([getattr(r, k) for r in recs]) for k in vars(recs[0])}
     )
     batch.active[1] = False
-    fig = plausibility.figures(batch)
+    fig = _figures(batch)
     assert fig["min_foot_separation_m"].shape == (2,)
     assert np.isnan(fig["min_foot_separation_m"][1]) and np.isnan(fig["leg_contact_share"][1])
     for name in ("stance_slip_m", "step_height_m"):
         assert fig[name][0] == 0 and np.isnan(fig[name][1])
     assert plausibility.row(fig, (1,))[0] == "n/a"
+
+
+def _standing():
+    from mjxgp.sim.physics import SimConfig, build_model, initial_data
+
+    m = build_model(SimConfig())
+    return m, initial_data(m, "flat", SimConfig().cpg).qpos.copy()
+
+
+def test_body_clearance_is_the_lowest_part_above_the_ground():
+    """Standing, the lowest part but the feet is the ankle links' underside (the ankle 33.5 mm
+    above the soles, resting 1 mm above the ground; the link 12 mm below the ankle); lowered
+    15 cm, they go 12.75 cm into the ground; a foot rolled over its edge does not
+    count (its box is the sole's); two poses at once keep their shape."""
+    m, q = _standing()
+    np.testing.assert_allclose(plausibility.body_clearance(m, q, "flat"), 0.0225, atol=1e-6)
+    knelt = q.copy()
+    knelt[2] -= 0.15
+    rolled = q.copy()
+    rolled[m.jnt_qposadr[m.joint("l_ankle_roll").id]] = 0.6  # the box's edge 19 mm under
+    both = plausibility.body_clearance(m, np.stack([[knelt, rolled]]), "flat")
+    assert both.shape == (1, 2)
+    np.testing.assert_allclose(both, [[0.0225 - 0.15, 0.0225]], atol=1e-6)
+    names = {m.geom(g).name for g in plausibility.body_geoms(m)}
+    assert {"torso", "head", "l_thigh", "r_shank"} <= names
+    assert not names & {"l_foot", "r_foot", "l_toe_out", "floor_visual", "ground_l_toe_out"}
+
+
+def test_body_clearance_is_measured_against_the_terrain_under_each_point():
+    """On the slope up, at the top (5.5 cm higher), the same pose raised 5.5 cm clears the
+    ground as on the flat; left at flat-ground height it is 3.25 cm into the slope."""
+    from mjxgp.sim.terrain import SLOPE_HEIGHT, SLOPE_LENGTH, SLOPE_START_X
+
+    m, q = _standing()
+    top = q.copy()
+    top[0] = SLOPE_START_X + SLOPE_LENGTH + 0.2
+    low = plausibility.body_clearance(m, top, "up")
+    top[2] += SLOPE_HEIGHT
+    np.testing.assert_allclose(plausibility.body_clearance(m, top, "up"), 0.0225, atol=1e-6)
+    np.testing.assert_allclose(low, 0.0225 - SLOPE_HEIGHT, atol=1e-6)
+
+
+def test_in_ground_flags_a_part_below_the_ground_while_active():
+    rec = _rec()
+    rec.clearance[2] = -0.004  # a knee 4 mm into the ground
+    rec.clearance[5] = -0.2  # after the fall: ignored
+    rec.active[5] = False
+    fig = _figures(rec)
+    np.testing.assert_allclose(fig["min_body_clearance_m"], -0.004)
+    assert plausibility.in_ground(fig) and not plausibility.crossed(fig)
+    assert _cells(fig)["min_body_clearance_m"] == "-0.004"

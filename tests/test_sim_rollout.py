@@ -24,6 +24,7 @@ from mjxgp.gp import GPConfig, init_population, lower, parse, parse_population
 from mjxgp.sim import SCENARIOS, TERRAINS, Scenario, SimConfig, gait, make_evaluator
 from mjxgp.sim.cpg import touching
 from mjxgp.sim.fitness import fitness
+from mjxgp.sim.physics import build_model
 from mjxgp.sim.reference import simulate_stage
 from mjxgp.sim.rollout import capacities, lowered_rhs
 
@@ -80,7 +81,9 @@ def test_mjx_and_mujoco_c_record_the_same_feet(gait_flat):
     np.testing.assert_allclose(tr.soles[0], c.soles[0], atol=1e-5)  # the same start
     np.testing.assert_allclose(tr.sole_height[0], c.sole_height[0], atol=1e-5)
     assert np.median(c.foot_force.sum(-1)) > 20.0  # the robot's weight, 28 N, on its soles
-    mjx_fig, c_fig = plausibility.figures(tr), plausibility.figures(c)
+    m = build_model(SimConfig())
+    mjx_fig = plausibility.figures(tr, plausibility.body_clearance(m, tr.qpos, "flat"))
+    c_fig = plausibility.figures(c, plausibility.body_clearance(m, c.qpos, "flat"))
     # over the 30 s: stance slip 0.218 against 0.219 m, step height 3.16 against 3.15 mm
     np.testing.assert_allclose(mjx_fig["stance_slip_m"], c_fig["stance_slip_m"], atol=0.01)
     np.testing.assert_allclose(mjx_fig["step_height_m"], c_fig["step_height_m"], atol=5e-4)
@@ -88,6 +91,11 @@ def test_mjx_and_mujoco_c_record_the_same_feet(gait_flat):
     np.testing.assert_allclose(
         mjx_fig["min_foot_separation_m"], c_fig["min_foot_separation_m"], atol=1e-3
     )
+    # the lowest part but the soles (the ankle links, 22.5 mm up standing) stays clear
+    np.testing.assert_allclose(
+        mjx_fig["min_body_clearance_m"], c_fig["min_body_clearance_m"], atol=1e-3
+    )
+    assert 0.005 < c_fig["min_body_clearance_m"] < 0.0225
 
 
 def test_fast_settings_do_not_change_the_gait():

@@ -1,7 +1,9 @@
 """Could a real DARwIn-OP walk this gait? Figures from a recorded stage, MJX or MuJoCo C.
 
-A gait is implausible when the legs cross or pass through each other, when it leans on the
-servos' limits all the time, or when it needs joint speeds a MX-28 cannot give. The figures
+A gait is implausible when the legs cross or pass through each other, when a part of the
+body other than the soles goes into the ground (only the soles collide with it), when it
+leans on the servos' limits all the time, or when it needs joint speeds a MX-28 cannot give.
+The figures
 are reduced over the stage's active control periods (before a fall or an early stop); the
 per-period inputs are those of :class:`mjxgp.sim.rollout.Trajectory` and
 :class:`mjxgp.sim.reference.StageResult`.
@@ -12,7 +14,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import mujoco
 import numpy as np
+
+from mjxgp.sim.model import robot_index
+from mjxgp.sim.terrain import height_np
 
 FIGURES: dict[str, str] = {
     "min_foot_separation_m": "min foot separation (m)",
@@ -23,10 +29,12 @@ FIGURES: dict[str, str] = {
     "peak_joint_speed": "peak joint speed (rad/s)",
     "stance_slip_m": "stance slip (m)",
     "step_height_m": "step height (m)",
+    "min_body_clearance_m": "lowest body part above ground (m)",
 }
 """Name -> column heading. Foot separation: the left foot's origin minus the right's along the
 torso's lateral +y axis; a straight stance gives 0.074 m, and below 0 the feet have crossed.
-Stance slip and step height: see stance_slip and step_height."""
+Stance slip, step height and body clearance: see stance_slip, step_height and
+body_clearance."""
 
 STANCE_LOAD_N = 7.0
 """N: a foot is in stance while its sole bears at least this, a quarter of the robot's weight
@@ -95,6 +103,72 @@ def step_height(sole_height: np.ndarray, foot_force: np.ndarray, active: np.ndar
     return np.where(np.any(active, -1), mean, np.nan)
 
 
+_RIM = 8  # points per end circle of a cylinder: its lowest point to within 1 - cos(22.5 deg)
+
+
+def _geom_points(m: mujoco.MjModel, g: int) -> tuple[np.ndarray, float]:
+    """(points f[K, 3] in geom g's frame, radius): the geom's lowest point in any pose is the
+    lowest of its points minus the radius (box: its corners; capsule: its segment's ends;
+    sphere: its centre; cylinder: its end circles, sampled)."""
+    size, kind = m.geom_size[g], m.geom_type[g]
+    types = mujoco.mjtGeom
+    if kind == types.mjGEOM_BOX:
+        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * 3, indexing="ij")).reshape(3, -1).T
+        return signs * size, 0.0
+    if kind == types.mjGEOM_CAPSULE:
+        return np.array([[0.0, 0.0, -size[1]], [0.0, 0.0, size[1]]]), float(size[0])
+    if kind == types.mjGEOM_SPHERE:
+        return np.zeros((1, 3)), float(size[0])
+    if kind == types.mjGEOM_CYLINDER:
+        a = np.linspace(0.0, 2 * np.pi, _RIM, endpoint=False)
+        ring = np.stack([size[0] * np.cos(a), size[0] * np.sin(a), np.zeros(_RIM)], -1)
+        return np.concatenate([ring - [0, 0, size[1]], ring + [0, 0, size[1]]]), 0.0
+    name = m.geom(g).name or f"geom {g}"
+    raise ValueError(f"body_clearance: {name} is a {types(kind).name}, which it cannot bound")
+
+
+def body_geoms(m: mujoco.MjModel) -> np.ndarray:
+    """int[G]: the robot's geoms that the ground must not meet: every geom of a body under the
+    torso except the feet's. The feet are the soles: their contact spheres meet the ground,
+    and their boxes' undersides lie flush with the spheres' bottoms (a box's edge dips a few
+    mm below while its sole rocks on the spheres, which a real sole's edge would too)."""
+    idx = robot_index(m)
+    root = m.body_rootid
+    feet = set(idx.foot_bodies.tolist())
+    return np.array(
+        [
+            g
+            for g in range(m.ngeom)
+            if root[m.geom_bodyid[g]] == idx.torso_body and m.geom_bodyid[g] not in feet
+        ]
+    )
+
+
+def body_clearance(m: mujoco.MjModel, qpos: np.ndarray, terrain: str) -> np.ndarray:
+    """f[...]: for each pose qpos f[..., nq] of model m, the height (m) of the lowest point
+    of the body_geoms above the ground under it (terrain's height at that point's x). Those
+    parts do not collide with the ground in the model (only the soles do), so below 0 a knee,
+    a hand or the torso is in the ground: a pose no real robot can take."""
+    qpos = np.asarray(qpos, np.float64)
+    geoms = body_geoms(m)
+    local = [_geom_points(m, int(g)) for g in geoms]
+    k = max(len(p) for p, _ in local)
+    # each geom's points padded to k by repeating its first, so one array holds them all
+    pts = np.stack([np.concatenate([p, np.repeat(p[:1], k - len(p), 0)]) for p, _ in local])
+    radius = np.array([r for _, r in local])
+    rows = qpos.reshape(-1, m.nq)
+    pos, rot = np.empty((len(rows), len(geoms), 3)), np.empty((len(rows), len(geoms), 3, 3))
+    d = mujoco.MjData(m)
+    for t, q in enumerate(rows):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        pos[t], rot[t] = d.geom_xpos[geoms], d.geom_xmat[geoms].reshape(-1, 3, 3)
+    world = pos[:, :, None, :] + np.einsum("tgij,gkj->tgki", rot, pts)  # [rows, G, k, 3]
+    ground = height_np(world[..., 0].ravel(), terrain).reshape(world.shape[:-1])
+    above = world[..., 2] - radius[:, None] - ground
+    return np.min(above, axis=(1, 2)).reshape(qpos.shape[:-1])
+
+
 def _masked(x: np.ndarray, active: np.ndarray, reduce: Any, fill: float) -> np.ndarray:
     """reduce(x) over the time axis (after the leading axes of active [..., T]) where active."""
     mask = active.reshape(active.shape + (1,) * (x.ndim - active.ndim))
@@ -102,11 +176,12 @@ def _masked(x: np.ndarray, active: np.ndarray, reduce: Any, fill: float) -> np.n
     return np.where(np.any(active, -1), out, np.nan)
 
 
-def figures(rec: Any) -> dict[str, np.ndarray]:
+def figures(rec: Any, clearance: np.ndarray) -> dict[str, np.ndarray]:
     """The FIGURES of a recording with fields feet_torso f[..., T, 2, 3], soles f[..., T, 2, 3],
     sole_height f[..., T, 2], foot_force f[..., T, 2], leg_contact f[..., T], leg_force
     f[..., T], torque_limited f[..., T], speed_limited f[..., T], joint_speed f[..., T, 2, 6]
-    and active bool[..., T] -> name: f[...] (NaN where nothing was active)."""
+    and active bool[..., T], and its body_clearance f[..., T] -> name: f[...] (NaN where
+    nothing was active)."""
     active = np.asarray(rec.active, bool)
     sep = np.asarray(rec.feet_torso)[..., 0, 1] - np.asarray(rec.feet_torso)[..., 1, 1]
     n = np.maximum(np.sum(active, -1), 1)
@@ -125,6 +200,7 @@ def figures(rec: Any) -> dict[str, np.ndarray]:
         "peak_joint_speed": _masked(speed, active, np.max, -np.inf),
         "stance_slip_m": stance_slip(rec.soles, rec.foot_force, active),
         "step_height_m": step_height(rec.sole_height, rec.foot_force, active),
+        "min_body_clearance_m": _masked(np.asarray(clearance), active, np.min, np.inf),
     }
 
 
@@ -132,6 +208,11 @@ def crossed(fig: Mapping[str, Any]) -> np.ndarray:
     """bool[...]: the feet crossed (a negative minimum separation) or the legs touched."""
     sep = np.asarray(fig["min_foot_separation_m"])
     return (sep < 0) | (np.asarray(fig["leg_contact_share"]) > 0)
+
+
+def in_ground(fig: Mapping[str, Any]) -> np.ndarray:
+    """bool[...]: a body part other than the soles went below the ground (body_clearance)."""
+    return np.asarray(fig["min_body_clearance_m"]) < 0
 
 
 def row(fig: Mapping[str, Any], index: tuple = ()) -> list[str]:
@@ -144,7 +225,8 @@ def row(fig: Mapping[str, Any], index: tuple = ()) -> list[str]:
         elif name.endswith("_share"):
             cells.append(f"{100 * v:.2f} %")
         elif name.endswith("_m"):  # metres to the millimetre; a separation has a sign
-            cells.append(f"{v:+.3f}" if "separation" in name else f"{v:.3f}")
+            signed = "separation" in name or "clearance" in name
+            cells.append(f"{v:+.3f}" if signed else f"{v:.3f}")
         else:
             cells.append(f"{v:.2f}")
     return cells

@@ -36,6 +36,7 @@ from mjxgp.gp import GPConfig
 from mjxgp.gp.tokens import N_OPEN_LOOP_INPUTS
 from mjxgp.sim import Evaluator, Scenario, SimConfig, gp_rhs, make_evaluator
 from mjxgp.sim.cpg import touching
+from mjxgp.sim.physics import build_model
 
 MIN_BATCH = 32
 
@@ -200,8 +201,16 @@ def replay_mjx(
         touch=touching(tr.foot_force, sim.cpg),
         active=tr.active,
         qpos=tr.qpos,
-        plausibility=plausibility.figures(tr),
+        plausibility=plausibility.figures(tr, clearance(tr.qpos, scenario.terrains, sim)),
     )
+
+
+def clearance(qpos: np.ndarray, terrains: Sequence[str], sim: SimConfig) -> np.ndarray:
+    """f[N, S, T]: plausibility.body_clearance of recorded poses qpos f[N, S, T, nq], stage s
+    on terrains[s], in the model of ``sim``."""
+    m = build_model(sim)
+    stages = [plausibility.body_clearance(m, qpos[:, s], t) for s, t in enumerate(terrains)]
+    return np.stack(stages, axis=1)
 
 
 def replay_solutions(
@@ -310,7 +319,11 @@ def replay_reference(
         simulate_stage(_rhs(gp_cfg), params, scenario, s, sim, feedback=feedback)
         for s in range(scenario.n_stages)
     ]
-    figs = [plausibility.figures(r) for r in stages]
+    m = build_model(sim)
+    figs = [
+        plausibility.figures(r, plausibility.body_clearance(m, r.qpos, t))
+        for r, t in zip(stages, scenario.terrains, strict=True)
+    ]
     return Reference(
         forward=np.array([r.forward for r in stages]),
         lateral=np.array([r.lateral for r in stages]),
