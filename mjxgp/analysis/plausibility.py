@@ -3,10 +3,9 @@
 A gait is implausible when the legs cross or pass through each other, when a part of the
 body other than the soles goes into the ground (only the soles collide with it), when it
 leans on the servos' limits all the time, or when it needs joint speeds a MX-28 cannot give.
-The figures
-are reduced over the stage's active control periods (before a fall or an early stop); the
-per-period inputs are those of :class:`mjxgp.sim.rollout.Trajectory` and
-:class:`mjxgp.sim.reference.StageResult`.
+The figures are reduced over the stage's active control periods (before a fall or an early
+stop); the per-period inputs are those of :class:`mjxgp.sim.rollout.Trajectory` and
+:class:`mjxgp.sim.reference.StageResult`, and the recorded poses for the body clearance.
 """
 
 from __future__ import annotations
@@ -224,7 +223,7 @@ def row(fig: Mapping[str, Any], index: tuple = ()) -> list[str]:
             cells.append("n/a")
         elif name.endswith("_share"):
             cells.append(f"{100 * v:.2f} %")
-        elif name.endswith("_m"):  # metres to the millimetre; a separation has a sign
+        elif name.endswith("_m"):  # metres to the millimetre; separation, clearance signed
             signed = "separation" in name or "clearance" in name
             cells.append(f"{v:+.3f}" if signed else f"{v:.3f}")
         else:
