@@ -440,7 +440,8 @@ def plausibility_section(rows: Sequence[str]) -> list[str]:
         "the step height: the mean peak of the soles above their lowest over the swings, and "
         "the lowest point above the ground of any body part but the feet (only the soles "
         "collide with the ground in the model, so negative = a knee, a hand or the torso in "
-        "the ground).",
+        "the ground). The last column names what no real robot could do: legs crossed or "
+        "touching, a body part in the ground.",
         "",
         *plausibility.table_head(["solution", "stage", "engine"]),
         *rows,

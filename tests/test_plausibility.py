@@ -160,3 +160,20 @@ def test_in_ground_flags_a_part_below_the_ground_while_active():
     np.testing.assert_allclose(fig["min_body_clearance_m"], -0.004)
     assert plausibility.in_ground(fig) and not plausibility.crossed(fig)
     assert _cells(fig)["min_body_clearance_m"] == "-0.004"
+    assert plausibility.impossible(fig) == "body in ground"
+
+
+def test_table_rows_name_what_is_impossible():
+    """One row per stage, as many cells as the heading, the last naming the impossible."""
+    recs = [_rec(), _rec()]
+    recs[1].feet_torso[3, 0, 1] = -0.05  # stage 1: the feet cross
+    recs[1].clearance[4] = -0.01  # and a part goes into the ground
+    stages = types.SimpleNamespace(
+        **{k: np.stack([getattr(r, k) for r in recs]) for k in vars(recs[0])}
+    )
+    fig = _figures(stages)  # figures f[S]: a MuJoCo C replay's layout
+    head = plausibility.table_head(["solution", "stage", "engine"])
+    rows = plausibility.solution_rows("run0 c1", ["up", "down"], "MuJoCo C", fig, None)
+    assert [r.count("|") for r in rows] == [head[0].count("|")] * 2
+    assert rows[0].endswith("| - |")
+    assert rows[1].endswith("| legs crossed or touching, body in ground |")

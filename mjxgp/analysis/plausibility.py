@@ -234,17 +234,30 @@ def row(fig: Mapping[str, Any], index: tuple = ()) -> list[str]:
 def solution_rows(
     label: str, terrains: Sequence[str], engine: str, fig: Mapping[str, Any], i: int | None
 ) -> list[str]:
-    """Markdown rows (solution, stage, engine, FIGURES) of one solution, one per stage; ``i``:
-    its index in an MJX replay (figures f[N, S]), None for a MuJoCo C replay (figures f[S])."""
-    return [
-        f"| {label} | {t} | {engine} | "
-        + " | ".join(row(fig, (k,) if i is None else (i, k)))
-        + " |"
-        for k, t in enumerate(terrains)
+    """Markdown rows (solution, stage, engine, FIGURES, impossible) of one solution, one per
+    stage; ``i``: its index in an MJX replay (figures f[N, S]), None for a MuJoCo C replay
+    (figures f[S])."""
+    rows = []
+    for k, t in enumerate(terrains):
+        at = (k,) if i is None else (i, k)
+        cells = [label, t, engine, *row(fig, at), impossible(fig, at)]
+        rows.append("| " + " | ".join(cells) + " |")
+    return rows
+
+
+def impossible(fig: Mapping[str, Any], index: tuple = ()) -> str:
+    """What no real robot could do in one recording, in words ("-" for nothing): crossed or
+    touching legs, a body part in the ground."""
+    found = [
+        words
+        for flag, words in ((crossed, "legs crossed or touching"), (in_ground, "body in ground"))
+        if bool(np.asarray(flag(fig))[index])
     ]
+    return ", ".join(found) or "-"
 
 
 def table_head(first: list[str]) -> list[str]:
-    """The markdown heading and rule of a table of FIGURES after columns ``first``."""
-    cols = [*first, *FIGURES.values()]
+    """The markdown heading and rule of a table of FIGURES (then `impossible`) after columns
+    ``first``."""
+    cols = [*first, *FIGURES.values(), "impossible"]
     return ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
