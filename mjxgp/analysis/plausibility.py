@@ -143,6 +143,9 @@ def body_geoms(m: mujoco.MjModel) -> np.ndarray:
     )
 
 
+_CHUNK = 4096  # poses per block of body_clearance: bounds its arrays to a few tens of MB
+
+
 def body_clearance(m: mujoco.MjModel, qpos: np.ndarray, terrain: str) -> np.ndarray:
     """f[...]: for each pose qpos f[..., nq] of model m, the height (m) of the lowest point
     of the body_geoms above the ground under it (terrain's height at that point's x). Those
@@ -151,21 +154,25 @@ def body_clearance(m: mujoco.MjModel, qpos: np.ndarray, terrain: str) -> np.ndar
     qpos = np.asarray(qpos, np.float64)
     geoms = body_geoms(m)
     local = [_geom_points(m, int(g)) for g in geoms]
-    k = max(len(p) for p, _ in local)
-    # each geom's points padded to k by repeating its first, so one array holds them all
-    pts = np.stack([np.concatenate([p, np.repeat(p[:1], k - len(p), 0)]) for p, _ in local])
-    radius = np.array([r for _, r in local])
+    # every geom's points in one list: which geom each belongs to, and the radius it drops
+    which = np.concatenate([np.full(len(p), j) for j, (p, _) in enumerate(local)])
+    points = np.concatenate([p for p, _ in local])
+    drop = np.concatenate([np.full(len(p), r) for p, r in local])
     rows = qpos.reshape(-1, m.nq)
-    pos, rot = np.empty((len(rows), len(geoms), 3)), np.empty((len(rows), len(geoms), 3, 3))
+    lowest = np.empty(len(rows))
+    pos, rot = np.empty((_CHUNK, len(geoms), 3)), np.empty((_CHUNK, len(geoms), 3, 3))
     d = mujoco.MjData(m)
-    for t, q in enumerate(rows):
-        d.qpos[:] = q
-        mujoco.mj_kinematics(m, d)
-        pos[t], rot[t] = d.geom_xpos[geoms], d.geom_xmat[geoms].reshape(-1, 3, 3)
-    world = pos[:, :, None, :] + np.einsum("tgij,gkj->tgki", rot, pts)  # [rows, G, k, 3]
-    ground = height_np(world[..., 0].ravel(), terrain).reshape(world.shape[:-1])
-    above = world[..., 2] - radius[:, None] - ground
-    return np.min(above, axis=(1, 2)).reshape(qpos.shape[:-1])
+    for start in range(0, len(rows), _CHUNK):
+        block = rows[start : start + _CHUNK]
+        for t, q in enumerate(block):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            pos[t], rot[t] = d.geom_xpos[geoms], d.geom_xmat[geoms].reshape(-1, 3, 3)
+        n = len(block)
+        world = pos[:n, which] + np.einsum("tpij,pj->tpi", rot[:n, which], points)  # [n, P, 3]
+        ground = height_np(world[..., 0].ravel(), terrain).reshape(n, -1)
+        lowest[start : start + n] = np.min(world[..., 2] - drop - ground, axis=1)
+    return lowest.reshape(qpos.shape[:-1])
 
 
 def _masked(x: np.ndarray, active: np.ndarray, reduce: Any, fill: float) -> np.ndarray:
