@@ -76,7 +76,8 @@ def pack(folder: str | Path, dest: str | Path | None = None) -> Path:
     config.json), holds a link, or ``dest`` exists. Unfinished orbax saves are left out. Pack a
     run that no command is writing: a live run's files change under the packer.
     """
-    folder = Path(folder)
+    # resolved: a link such as runs/<exp>/latest (or ".") packs the folder it names, by its name
+    folder = Path(folder).resolve()
     if not (folder / "config.json").is_file():
         raise ArchiveError(f"{folder}: not a run folder (no config.json)")
     dest = Path(dest) if dest is not None else folder.with_name(folder.name + SUFFIXES[0])

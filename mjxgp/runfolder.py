@@ -419,6 +419,7 @@ def restore(
     one line each and skipped; None if none is usable. A given ``generation``: that one, or
     ValueError naming why. Read-only unless ``quarantine`` (the resuming writer): then bad ones
     move to ``corrupt/`` so their steps can be rewritten, and unfinished saves are cleaned up.
+    Where none is usable nothing is moved: the caller must not start the run over its logs.
     """
     folder = Path(folder)
     steps = checkpoint_steps(folder)
@@ -448,7 +449,7 @@ def restore(
                 bad.append(s)
     finally:
         mngr.close()
-    for s in bad if quarantine else ():
+    for s in bad if quarantine and found is not None else ():
         dest = folder / CORRUPT_DIR / f"{s}-{int(time.time())}"
         dest.parent.mkdir(exist_ok=True)
         shutil.move(str(folder / CHECKPOINT_DIR / str(s)), dest)
@@ -583,7 +584,7 @@ class Logs:
         self.device = device_kind()
         for name in (BEST, METRICS):
             truncate_jsonl(folder / name, start)
-        # purge from `start` always, 0 included: a resume with no usable checkpoint rewrites
+        # purge from `start` always, 0 included: a resume of a run with no checkpoint yet rewrites
         # generation 0, whose old events must not show twice
         self.writers = {
             (r, c): EventFile(folder / TB_DIR / f"run{cfg.first_run + r}_c{c}", start)

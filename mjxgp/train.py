@@ -246,7 +246,14 @@ def restored(cfg: TrainConfig, folder: Path) -> Begun | None:
 
     got = runfolder.restore(folder, cfg, quarantine=True)
     if got is None:
-        print(f"{folder}: no usable checkpoint; starting from generation 0")
+        if steps := runfolder.checkpoint_steps(folder):
+            # starting over would cut the logs of the generations those checkpoints hold
+            raise ConfigError(
+                f"resume: none of {folder}'s checkpoints {steps} can be read (each named "
+                "above); the folder is left as it was. Resume with the software that wrote "
+                "them, or start a new run"
+            )
+        print(f"{folder}: no checkpoint yet; starting from generation 0")
         return None
     tree, meta = got
     # via numpy: uncommitted arrays like a fresh state's, so the compiled step is reused

@@ -213,6 +213,7 @@ def test_extreme_values_are_accepted_or_name_the_key(key: str) -> None:
         "gp.stack_size=0",
         "gp.stack_size=-3",
         "gp.point_mutation_width=inf",
+        "gp.point_mutation_width=0",  # uniform(-0, 0) has no width
         "gp.elitism=9",  # above population=8
         "sim.iterations=-1",
         "sim.ls_iterations=0",

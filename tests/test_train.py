@@ -166,6 +166,27 @@ def test_corrupt_last_checkpoint_falls_back(full_run: Path, tmp_path: Path, caps
     _assert_same_tree(_load_state(out)[0], _load_state(full_run)[0])
 
 
+def test_no_readable_checkpoint_refuses_to_start_over(
+    full_run: Path, tmp_path: Path, capsys
+) -> None:
+    # every checkpoint damaged (say, written by a version this one cannot read): starting at
+    # generation 0 would cut the logs of the generations done, so the resume is refused
+    out = tmp_path / "run"
+    shutil.copytree(full_run, out)
+    cfg_path = out / "config.json"
+    cfg_path.write_text(cfg_path.read_text().replace(str(full_run), str(out)))
+    for f in (out / "checkpoints").rglob("*"):
+        if f.is_file() and f.name != "commit_success.txt":
+            f.write_bytes(b"garbage")
+    logs = {n: (out / n).read_text() for n in ("best.jsonl", "metrics.jsonl")}
+    capsys.readouterr()
+    assert train.main([f"resume={out}"], make_evaluate=make_fake_evaluate) == 2
+    err = capsys.readouterr().err
+    assert "resume:" in err and "can be read" in err and "[1, 2, 3]" in err
+    assert {n: (out / n).read_text() for n in logs} == logs
+    assert runfolder.checkpoint_steps(out) == [1, 2, 3] and not (out / "corrupt").exists()
+
+
 @pytest.mark.parametrize(
     "args, named",
     [

@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tarfile
@@ -152,6 +153,19 @@ def test_pack_then_resume_from_archive(full_run: Path, tmp_path: Path, capsys) -
     arc2.write_bytes(arc.read_bytes())
     assert _main(f"resume={arc2}") == 0
     _assert_same_run(lone / "job7", full_run)
+
+
+def test_pack_through_a_link_packs_the_folder(full_run: Path, tmp_path: Path) -> None:
+    # runs/<exp>/latest is a link: its archive holds the folder it names, which unpacks
+    runs = tmp_path / "runs"
+    shutil.copytree(full_run, runs / "20260101-000000")
+    (runs / "latest").symlink_to("20260101-000000")
+    arc = archive.pack(runs / "latest")
+    assert arc == runs / "20260101-000000.tar.gz"
+    with tarfile.open(arc) as tar:
+        assert not any(m.issym() or m.islnk() for m in tar.getmembers())
+    back = archive.unpack(arc, tmp_path / "back")
+    assert (back / "config.json").read_text() == (full_run / "config.json").read_text()
 
 
 def test_archive_cli(full_run: Path, tmp_path: Path, capsys) -> None:

@@ -220,7 +220,7 @@ class GPConfig:
         for name in ("p_crossover", "p_mutation", "p_internal", "p_point_mutation"):
             need(0.0 <= getattr(self, name) <= 1.0, name, "in [0, 1]")
         w = self.point_mutation_width
-        need(math.isfinite(w) and w >= 0, "point_mutation_width", "a finite number >= 0")
+        need(math.isfinite(w) and w > 0, "point_mutation_width", "a finite number > 0")
 
     @property
     def stack(self) -> int:
