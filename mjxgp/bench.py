@@ -501,9 +501,10 @@ def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
     solver), unperturbed and in M = `cfg.transfer.k` held-out perturbed worlds?
 
     A world walks when no stage fell and nothing was v_nan. Per world the forward and lateral
-    displacements are means over the stages (m). Reported: the walk rate over individuals x
-    worlds, the median forward distance, the spread of the lateral drift (median and p90 of
-    |lateral|, and p10..p90), the same for the unperturbed worlds, and per individual.
+    displacements are means over the stages (m), the drift's as eq. 8 takes it (|lateral| per
+    stage; the signed mean is kept too). Reported: the walk rate over individuals x worlds, the
+    median forward distance, the spread of the lateral drift (median and p90 of |lateral|, and
+    p10..p90 of the signed drift), the same for the unperturbed worlds, and per individual.
     Individuals that are the same program (a run's generation bests repeat while the elite
     stays best) are simulated once; the worlds run on `cfg.c_threads` processes."""
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
@@ -537,10 +538,11 @@ def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
         fwd[at], lat[at], bad[at] = got
     fwd, lat, bad = fwd[same], lat[same], bad[same]  # a repeated program: its first's worlds
     walked = ~bad.any(-1)  # [n, M + 1]
-    forward, lateral = fwd.mean(-1), lat.mean(-1)
+    # over stages: |lateral| per stage, as eq. 8 has it (up and down drifts must not cancel)
+    forward, lateral, abs_lateral = fwd.mean(-1), lat.mean(-1), np.abs(lat).mean(-1)
 
     def summary(sel: slice) -> dict[str, float]:
-        f, a = forward[:, sel], np.abs(lateral[:, sel])
+        f, a = forward[:, sel], abs_lateral[:, sel]
         return {
             "walk_rate": float(walked[:, sel].mean()),
             "median_forward_m": float(np.median(f)),
@@ -560,7 +562,8 @@ def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
             "median_forward_m": np.median(forward[:, 1:], -1).tolist(),
             "unperturbed_walked": walked[:, 0].tolist(),
             "forward_m": forward.tolist(),  # [n, M + 1], world 0 unperturbed
-            "lateral_m": lateral.tolist(),
+            "lateral_m": lateral.tolist(),  # signed, the mean over stages
+            "abs_lateral_m": abs_lateral.tolist(),  # the mean over stages of |lateral|
         },
     }
 

@@ -31,7 +31,7 @@ from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_soluti
 from mjxgp.cli import ConfigError
 from mjxgp.runfolder import device_kind, load_config
 from mjxgp.sim import SCENARIOS, Scenario
-from mjxgp.sim.reference import ACCURATE
+from mjxgp.sim.reference import accurate_for
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
 
 Say = Callable[[str], None]
@@ -364,11 +364,11 @@ def reference_section(
     run: Run, rr: RunReplay, out: Path, say: Say
 ) -> tuple[list[str], list[str], list[tuple[Solution, replay.Reference]]]:
     """The best of each controller in MuJoCo C, at the run's settings and at the accurate ones
-    (:data:`mjxgp.sim.reference.ACCURATE`), against MJX; returns (markdown, the plausibility
+    (:func:`mjxgp.sim.reference.accurate_for`), against MJX; returns (markdown, the plausibility
     table's rows of both MuJoCo C replays, each best with its accurate replay)."""
     cfg, rp = run.cfg, rr.replay
     terrains = rp.scenario.terrains
-    acc = ACCURATE
+    acc = accurate_for(cfg.sim)
     plaus: list[str] = []
     accurate: list[tuple[Solution, replay.Reference]] = []
     rows = [

@@ -139,6 +139,26 @@ def test_transfer_on_a_run_population(smoke_run, tmp_path) -> None:
     assert not np.array_equal(bench.transfer_worlds(cfg, 0.5).friction, other.friction)
 
 
+def test_transfer_drift_is_taken_per_stage(smoke_run, monkeypatch) -> None:
+    """On two stages, drifts of opposite sign must not cancel in |lateral| (eq. 8 takes it
+    per stage); the worlds' outcomes are made up, so only the bookkeeping runs."""
+    sim = SimConfig(cpg=CPGConfig(ramp_s=0.5))
+    cfg = bench.BenchConfig(
+        population=2, horizon_s=0.5, scenario="updown", parts=("transfer",),
+        population_from=str(smoke_run / "best.jsonl"), sim=sim, reference=sim,
+    )  # fmt: skip
+    drift = {0: 0.1, 1: -0.1}  # stage -> lateral (m)
+    monkeypatch.setattr(
+        bench, "map_worlds", lambda tasks, _: [(0.5, drift[t[3]], False) for t in tasks]
+    )
+    t = bench.bench_transfer(cfg, bench.population(cfg), 0.5)
+    per = t["per_individual"]
+    np.testing.assert_allclose(per["lateral_m"], 0.0, atol=1e-12)
+    np.testing.assert_allclose(per["abs_lateral_m"], 0.1)
+    assert t["perturbed"]["median_abs_lateral_m"] == pytest.approx(0.1)
+    assert t["perturbed"]["walk_rate"] == 1.0
+
+
 def test_robust_cost_times_k_worlds_per_individual() -> None:
     """robust_cost builds one evaluation per setting (the paper's path, then each k), counts
     the worlds each returned and tabulates them (a fake evaluator: the part's logic, not MJX,

@@ -98,6 +98,31 @@ def test_mjx_and_mujoco_c_record_the_same_feet(gait_flat):
     assert 0.005 < c_fig["min_body_clearance_m"] < 0.0225
 
 
+def test_c_marks_the_period_that_ends_a_stage_inactive_as_mjx_does():
+    """The MJX rollout records a period active only if the stage goes on after it
+    (rollout.period_record after end_period); so must the reference path, or its plausibility
+    figures take in the fall's own period and MJX and C are not compared like for like."""
+    seed, rhs = gait.hand_tuned(), gait.gait_rhs
+    short = Scenario(terrains=("flat",), duration_s=0.2)
+    r = simulate_stage(rhs, seed, short, 0, SimConfig(fall_height=0.4))  # the start is a fall
+    assert r.fell and r.active.shape == (10,) and not r.active.any()
+    stop = Scenario(terrains=("flat",), duration_s=10.0, max_forward_m=0.01)
+    r = simulate_stage(rhs, seed, stop, 0)
+    ends = int(np.argmin(r.active))  # the period that reached 0.01 m
+    assert not r.fell and r.forward >= 0.01 and ends > 0
+    assert r.active[:ends].all() and not r.active[ends:].any()
+
+
+def test_accurate_settings_keep_the_controller_and_the_fall_rule():
+    from mjxgp.sim.cpg import CPGConfig
+    from mjxgp.sim.reference import ACCURATE, accurate_for
+
+    run = SimConfig(cpg=CPGConfig(frequency_hz=0.5), fall_height=0.15, timestep=0.01)
+    acc = accurate_for(run)
+    assert acc.cpg == run.cpg and (acc.fall_height, acc.fall_tilt_deg) == (0.15, 50.0)
+    assert dataclasses.replace(acc, cpg=ACCURATE.cpg, fall_height=ACCURATE.fall_height) == ACCURATE
+
+
 def test_fast_settings_do_not_change_the_gait():
     """MuJoCo C with the model's fast MJX settings against accurate ones (1 ms, 100 solver
     iterations, 50 line-search iterations)."""

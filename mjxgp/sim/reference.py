@@ -50,6 +50,14 @@ ACCURATE = SimConfig(
 )
 
 
+def accurate_for(sim: SimConfig) -> SimConfig:
+    """The reference settings for an individual evolved under ``sim``: ACCURATE's physics with
+    ``sim``'s controller (the CPG) and fall rule, which are part of what evolved, not physics."""
+    return dataclasses.replace(
+        ACCURATE, cpg=sim.cpg, fall_height=sim.fall_height, fall_tilt_deg=sim.fall_tilt_deg
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class StageResult:
     """One individual on one stage. Displacements in metres; trajectories per control step."""
@@ -238,16 +246,16 @@ def simulate_stage(
         steps = _physics_period(m, d, idx, pairs, tid, n_sub, q, arrival)
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
         invalid = invalid or bool(bad) or not finite
+        if not done and finite:
+            disp = d.xpos[torso, :2] - start
+            if bool(_fallen(d.xpos[torso], d.xmat[torso][8], tid, sim)):
+                fell = done = True
+            elif scenario.max_forward_m is not None and disp[0] >= scenario.max_forward_m:
+                done = True
         done = done or not finite
+        # as the MJX rollout records it: the period that ends the stage is not active
         for field, value in _period_row(d, idx, not done, inputs, steps).items():
             rec[field].append(value)
-        if done:
-            continue
-        disp = d.xpos[torso, :2] - start
-        if bool(_fallen(d.xpos[torso], d.xmat[torso][8], tid, sim)):
-            fell = done = True
-        elif scenario.max_forward_m is not None and disp[0] >= scenario.max_forward_m:
-            done = True
     recorded = {f: np.array(values) for f, values in rec.items()}
     soles = recorded["soles"]
     return StageResult(
