@@ -115,6 +115,14 @@ class TrainConfig:
     init_pool: int = field(
         default=8, metadata={"help": "candidates drawn per redraw round, times the population"}
     )
+    init_invalid_redraws: int = field(
+        default=8,
+        metadata={
+            "help": "rounds of redrawing generation 0's random individuals that score v_nan "
+            "in its evaluation, then evaluating it again (the paper checked them in its "
+            "simulator; the check without physics cannot know controller 2's sensors); 0: off"
+        },
+    )
     offspring_redraws: int = field(
         default=0,
         metadata={
@@ -217,9 +225,15 @@ def before_shared_copies(tree: dict[str, Any]) -> dict[str, Any]:
     return {**tree, "gp": {**g, "copies_share_evaluation": False}}
 
 
+def before_invalid_redraws(tree: dict[str, Any]) -> dict[str, Any]:
+    """A stored config tree from before ``init_invalid_redraws`` existed: generation 0 kept the
+    individuals that scored v_nan, so such a run, started again from generation 0, does too."""
+    return tree if "init_invalid_redraws" in tree else {**tree, "init_invalid_redraws": 0}
+
+
 def stored_meaning(tree: dict[str, Any]) -> dict[str, Any]:
     """A stored config tree with the defaults of when it was written, where today's differ."""
-    return before_shared_copies(before_issue16(tree))
+    return before_invalid_redraws(before_shared_copies(before_issue16(tree)))
 
 
 def parse_stored(text: str, where: str) -> TrainConfig:
@@ -337,6 +351,11 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     )
     need(cfg.init_redraws >= 0, "init_redraws", f"must be >= 0, got {cfg.init_redraws}")
     need(cfg.init_pool >= 1, "init_pool", f"must be >= 1, got {cfg.init_pool}")
+    need(
+        cfg.init_invalid_redraws >= 0,
+        "init_invalid_redraws",
+        f"must be >= 0, got {cfg.init_invalid_redraws}",
+    )
     need(
         cfg.offspring_redraws >= 0,
         "offspring_redraws",

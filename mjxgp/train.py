@@ -96,6 +96,21 @@ def init_line(cfg: TrainConfig, stats: Any, seconds: float) -> str:
     return f"generation 0 feasible: {'; '.join(parts)} [{seconds:.1f} s]"
 
 
+def invalid_line(cfg: TrainConfig, stats: Any) -> str:
+    """``generation 0 evaluated: c2 48.6 % v_nan -> 0.0 % (243 individuals redrawn, 4 rounds)``."""
+    parts = []
+    for ci, c in enumerate(cfg.controllers):
+        before = 100 * float(np.mean(stats.invalid_before[:, ci]))
+        after = 100 * float(np.mean(stats.invalid[:, ci]))
+        redrawn = int(np.sum(stats.invalid_redrawn[:, ci]))
+        rounds = int(np.max(stats.invalid_rounds[:, ci]))
+        parts.append(
+            f"c{c} {before:.1f} % v_nan -> {after:.1f} % "
+            f"({redrawn} individuals redrawn, {rounds} rounds)"
+        )
+    return f"generation 0 evaluated: {'; '.join(parts)}"
+
+
 def progress_line(cfg: TrainConfig, m: Any, g: int, elapsed: float, eta: float, eps: float) -> str:
     """``gen 3/100 | c1 best 0.41 0.38 | c2 best 0.44 0.40 | 1m02s, ETA 20m | 81 eval/s``."""
     best = np.asarray(m.best)
@@ -344,7 +359,14 @@ def generations(
             )
             break
         t0 = time.perf_counter()
-        state, metrics = evolve.jit_step(state, evaluate_fn, ec, step_feasibility)
+        if g == 0 and begun.init_stats is not None and cfg.init_invalid_redraws > 0:
+            state, metrics, logs.init = evolve.first_generation(
+                state, evaluate_fn, ec, cfg.n_seeds, cfg.init_invalid_redraws,
+                begun.init_stats, default_feasibility(cfg), step_feasibility,
+            )  # fmt: skip
+            print(invalid_line(cfg, logs.init), flush=True)
+        else:
+            state, metrics = evolve.jit_step(state, evaluate_fn, ec, step_feasibility)
         jax.block_until_ready(state)
         dt_s = time.perf_counter() - t0
         times.append(dt_s)

@@ -206,6 +206,10 @@ def test_a_config_from_before_shared_copies_resumes_without_them() -> None:
     del tree["gp"]["copies_share_evaluation"]
     assert not C.stored_meaning(tree)["gp"]["copies_share_evaluation"]
     assert C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).gp.copies_share_evaluation
+    tree = C.to_dict(SMOKE)
+    del tree["init_invalid_redraws"]  # a run from before the redraws after evaluation
+    assert C.from_dict(C.stored_meaning(tree)).init_invalid_redraws == 0
+    assert C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).init_invalid_redraws == 8
 
 
 def test_generation_zero_is_redrawn_until_feasible() -> None:
@@ -226,6 +230,50 @@ def test_generation_zero_is_redrawn_until_feasible() -> None:
     again, _ = evolve.jit_init(ec, KEY, SEEDS, check)
     np.testing.assert_array_equal(again.programs.ops, state.programs.ops)
     np.testing.assert_array_equal(state.programs.ops[0, 0, :n_seeds], SEEDS.ops)
+
+
+@functools.cache
+def _fake_with_v_nan():
+    """The fake evaluator with about a third of the programs scoring v_nan, by their tokens:
+    what the check without physics cannot see (controller 2 reading the sensors)."""
+    plain = fake_evaluator(1)
+
+    @jax.jit
+    def evaluate(programs):
+        r = plain(programs)
+        bad = jnp.sum(programs.ops * 7 + 3, axis=(-2, -1)) % 3 == 0
+        return dataclasses.replace(r, invalid=r.invalid | bad, fitness=r.fitness - 10.0 * bad)
+
+    return evaluate
+
+
+def test_generation_zero_individuals_that_score_v_nan_are_redrawn() -> None:
+    ev_fn, n_seeds = _fake_with_v_nan(), SMOKE.n_seeds
+    state, init = evolve.jit_init(BASE, KEY, SEEDS)
+    random = np.arange(BASE.population) >= n_seeds
+    bad = np.asarray(evolve.jit_step(state, ev_fn, BASE)[0].parents.invalid) & random
+    assert bad.sum() >= 3
+    # a redraw replaces those individuals, and only those; the seeds stay
+    redrawn, n = evolve.redraw_invalid(state, jnp.asarray(bad), n_seeds, BASE, None, jnp.int32(0))
+    changed = np.any(np.asarray(redrawn.programs.ops != state.programs.ops), axis=(-2, -1))
+    np.testing.assert_array_equal(changed, bad)
+    np.testing.assert_array_equal(n, bad.sum(-1))
+    # evaluated again until none scores v_nan; what is kept is that last evaluation's step
+    init = jax.tree.map(np.asarray, init)
+    new, m, stats = evolve.first_generation(state, ev_fn, BASE, n_seeds, 8, init)
+    np.testing.assert_allclose(stats.invalid_before, bad[..., n_seeds:].mean(-1))
+    assert np.all(stats.invalid == 0) and not np.any(np.asarray(new.parents.invalid) & random)
+    assert np.all(stats.invalid_redrawn >= bad.sum(-1)) and np.max(stats.invalid_rounds) >= 1
+    assert int(new.generation) == 1 and int(m.generation) == 0
+    again = evolve.first_generation(state, ev_fn, BASE, n_seeds, 8, init)
+    for x, y in zip(jax.tree.leaves((new, m)), jax.tree.leaves(again[:2]), strict=True):
+        np.testing.assert_array_equal(x, y)
+    # rounds=0: the step as it was
+    plain = evolve.first_generation(state, ev_fn, BASE, n_seeds, 0, init)
+    np.testing.assert_array_equal(
+        plain[0].parents.invalid, evolve.jit_step(state, ev_fn, BASE)[0].parents.invalid
+    )
+    assert np.all(plain[2].invalid_rounds == 0)
 
 
 def test_offspring_that_fail_the_check_are_varied_again() -> None:

@@ -68,6 +68,7 @@ def test_outputs_exist_and_load(full_run: Path) -> None:
     # generation 0 says how feasible it was made; every generation what the limits rejected
     assert 0 <= first["init_feasible_before"] <= first["init_feasible"] <= 1
     assert first["init_rounds"] >= 0 and "init_feasible" not in later
+    assert 0 <= first["init_invalid"] <= first["init_invalid_before"] <= 1
     assert 0 <= later["variation_crossover_length_first"] <= 1
 
     summary = json.loads((full_run / "summary.json").read_text())
@@ -126,6 +127,7 @@ def test_interrupt_then_resume(full_run: Path, tmp_path: Path, monkeypatch) -> N
         return real_step(*a, **k)
 
     monkeypatch.setattr(evolve, "jit_step", interrupted)
+    monkeypatch.setattr(evolve.core, "jit_step", interrupted)  # generation 0's steps
 
     def own(signum, frame):  # an in-process caller's own handler, back after the call
         raise AssertionError("not called")
@@ -137,6 +139,7 @@ def test_interrupt_then_resume(full_run: Path, tmp_path: Path, monkeypatch) -> N
     finally:
         signal.signal(signal.SIGTERM, before)
     monkeypatch.setattr(evolve, "jit_step", real_step)
+    monkeypatch.setattr(evolve.core, "jit_step", real_step)
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["1"]
     assert train.main([f"resume={out}"], make_evaluate=make_fake_evaluate) == 0
     _assert_same_tree(_load_state(out)[0], _load_state(full_run)[0])

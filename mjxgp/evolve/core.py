@@ -200,12 +200,26 @@ class InitStats:
         feasible: f32[R, C] share that passes after the redraws.
         redrawn: int32[R, C] motor programs replaced by a redrawn one.
         rounds: int32[R, C] redraw rounds used.
+        invalid_before: f32[R, C] share of the random individuals that scored v_nan in their
+            first evaluation (:func:`first_generation`; NaN: not evaluated yet).
+        invalid: f32[R, C] that share in the evaluation generation 0 keeps.
+        invalid_redrawn: int32[R, C] individuals redrawn for scoring v_nan.
+        invalid_rounds: int32[R, C] evaluations repeated after those redraws.
     """
 
     feasible_before: jax.Array
     feasible: jax.Array
     redrawn: jax.Array
     rounds: jax.Array
+    invalid_before: jax.Array
+    invalid: jax.Array
+    invalid_redrawn: jax.Array
+    invalid_rounds: jax.Array
+
+
+# fold_in constant of generation 0's redraws after an evaluation (split(k)[i] is fold_in(k, i),
+# so never 0 or 1; EVAL_STREAM is the perturbed worlds')
+INIT_EVAL_STREAM = 0x1E7B
 
 
 def _fill(pop: Programs, ok: jax.Array, cand: Programs, cand_ok: jax.Array, redo: jax.Array):
@@ -258,7 +272,8 @@ def feasible_population(
     init = (pop, ok, jnp.int32(0), jnp.int32(0))
     pop, ok, redrawn, r = jax.lax.while_loop(cond, body, init)
     after = jnp.mean(jnp.all(ok, -1)[n_seeds:].astype(jnp.float32))
-    return pop, InitStats(before, after, redrawn, r)
+    unknown, zero = jnp.float32(jnp.nan), jnp.int32(0)
+    return pop, InitStats(before, after, redrawn, r, unknown, unknown, zero, zero)
 
 
 @jax.tree_util.register_dataclass
@@ -384,7 +399,7 @@ def init_state(
         pop = gp.init_population(draw_key, cfg.gp, n, sensors, seeds)
         if feasible_fn is None or cfg.init_redraws == 0:
             unknown, zero = jnp.float32(jnp.nan), jnp.int32(0)
-            return pop, InitStats(unknown, unknown, zero, zero)
+            return pop, InitStats(unknown, unknown, zero, zero, unknown, unknown, zero, zero)
         return feasible_population(
             redraw_key, pop, n_seeds, sensors, feasible_fn, cfg.gp, cfg.init_redraws, cfg.init_pool
         )
@@ -417,6 +432,89 @@ def init_state(
         champion=champion,
     )
     return state, stats
+
+
+def redraw_invalid(
+    state: EvolutionState,
+    invalid: jax.Array,
+    n_seeds: int,
+    cfg: EvolveConfig,
+    feasible_fn: FeasibleFn | None,
+    round_: jax.Array,
+) -> tuple[EvolutionState, jax.Array]:
+    """Generation 0 with its random individuals that scored v_nan (``invalid`` bool[R, C, P])
+    replaced, all four programs, by ramped half-and-half ones that pass ``feasible_fn``
+    (redrawn as :func:`feasible_population` does). The seeds stay. Deterministic per state and
+    ``round_``; the variation keys are left as they are. Returns (state, int32[R, C]
+    individuals redrawn)."""
+    n = cfg.population
+    random = jnp.arange(n) >= n_seeds
+    check = feasible_fn is not None and cfg.init_redraws > 0
+
+    def one(key: jax.Array, pop: Programs, bad: jax.Array, sensors: jax.Array):
+        k = jax.random.fold_in(jax.random.fold_in(key, INIT_EVAL_STREAM), round_)
+        k_draw, k_fix = jax.random.split(k)
+        redo = jnp.broadcast_to((bad & random)[:, None], (n, 4))
+        cand = gp.ramped_half_and_half(k_draw, cfg.gp, cfg.init_pool * n, sensors)
+        cand_ok = feasible_fn(cand) if check else jnp.ones(cand.ops.shape[:2], bool)
+        pop, _, _ = _fill(pop, ~redo, cand, cand_ok, redo)
+        if check:  # a knee and a hip pitch from two candidates can fail together: check again
+            pop, _ = feasible_population(
+                k_fix, pop, n_seeds, sensors, feasible_fn, cfg.gp, cfg.init_redraws, cfg.init_pool
+            )
+        return pop, jnp.sum(bad & random).astype(jnp.int32)
+
+    programs, redrawn = _map_rc(
+        one, state.keys, state.programs, invalid, sensors_mask(cfg), in_axes=("rc", "rc", "rc", "c")
+    )
+    return dataclasses.replace(state, programs=programs), redrawn
+
+
+_redraw_invalid_jit = jax.jit(redraw_invalid, static_argnums=(2, 3, 4))
+
+
+def first_generation(
+    state: EvolutionState,
+    evaluate_fn: EvaluateFn,
+    cfg: EvolveConfig,
+    n_seeds: int,
+    rounds: int,
+    init: InitStats,
+    feasible_fn: FeasibleFn | None = None,
+    step_feasibility: FeasibleFn | None = None,
+) -> tuple[EvolutionState, Metrics, InitStats]:
+    """:func:`step` of generation 0, whose random individuals must not score v_nan: as the
+    paper checked its initial individuals in Webots, those that do are redrawn
+    (:func:`redraw_invalid`) and generation 0 is evaluated again, up to ``rounds`` times.
+
+    The check without physics (:func:`feasible_population`) is exact for controller 1 only:
+    controller 2's programs read the sensors, which it can only hold at a standing robot's.
+    Returns the step of the population kept, its metrics, and ``init`` with the invalid_*
+    figures. A loop over at most ``rounds`` + 1 compiled steps, once per run (not jitted)."""
+    random = jnp.arange(cfg.population) >= n_seeds
+
+    def share(bad: jax.Array) -> jax.Array:
+        return jnp.mean(bad[..., n_seeds:].astype(jnp.float32), axis=-1)
+
+    redrawn = jnp.zeros(state.programs.ops.shape[:2], jnp.int32)
+    before = None
+    for r in range(rounds + 1):
+        new, metrics = jit_step(state, evaluate_fn, cfg, step_feasibility)
+        bad = new.parents.invalid & random
+        if before is None:
+            before = share(bad)
+        if r == rounds or not bool(jnp.any(bad)):
+            break
+        state, n = _redraw_invalid_jit(state, bad, n_seeds, cfg, feasible_fn, jnp.int32(r))
+        redrawn = redrawn + n
+    stats = dataclasses.replace(
+        init,
+        invalid_before=np.asarray(before),
+        invalid=np.asarray(share(bad)),
+        invalid_redrawn=np.asarray(redrawn),
+        invalid_rounds=np.full(redrawn.shape, r, np.int32),
+    )
+    return new, metrics, stats
 
 
 def program_lengths(programs: Programs) -> jax.Array:
