@@ -331,7 +331,7 @@ def apply(cfg: Any, updates: Mapping[str, Any], prefix: str = "") -> Any:
         tp = _field_type(type(cfg), fields[head])
         if dataclasses.is_dataclass(tp):
             if not rest:
-                sub = [k for k in known if k.startswith(key + ".")]
+                sub = [k for k in known if k.startswith(prefix + head + ".")]
                 raise ConfigError(f"{key} is a section; set its fields, e.g. {sub[0]}")
             nested.setdefault(head, {})[key] = value
         elif rest:
@@ -342,7 +342,7 @@ def apply(cfg: Any, updates: Mapping[str, Any], prefix: str = "") -> Any:
         direct[head] = apply(getattr(cfg, head), sub, prefix + head + ".")
     try:
         return dataclasses.replace(cfg, **direct)
-    except (ValueError, TypeError) as e:
+    except (ValueError, TypeError, ArithmeticError) as e:  # ArithmeticError: 1e308 and the like
         where, msg = prefix.rstrip(".") or "config", str(e)
         if msg.split(" ", 1)[0] in fields:  # "p_mutation must be ..." names its field
             msg = prefix + msg

@@ -292,6 +292,10 @@ def load_experiment(exp: str) -> dict[str, Any]:
         tree = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"exp: {path}: {e}") from e
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"exp: {path}: unreadable ({e})") from None
+    if "resume" in tree:
+        raise ConfigError(f"exp: {path}: resume is a command's setting, not an experiment's")
     preset = tree.pop("scenario", None)
     if isinstance(preset, str):  # a scenario of mjxgp.sim.SCENARIOS: the one definition
         if preset not in SCENARIOS:
@@ -441,7 +445,11 @@ def load_config(argv: Sequence[str]) -> TrainConfig:
     exp = unquote(overrides.pop("exp", "")) or None
     if exp is None:
         raise ConfigError(f"exp: required, e.g. exp=flat; choices: {', '.join(experiments())}")
-    cfg = apply(TrainConfig(), load_experiment(exp))
+    try:
+        cfg = apply(TrainConfig(), load_experiment(exp))
+    except ConfigError as e:  # a bad setting in the file: name the file
+        text = str(e)
+        raise ConfigError(text if text.startswith("exp:") else f"exp: {exp}: {text}") from None
     cfg = apply(dataclasses.replace(cfg, exp=exp_name(exp)), overrides)
     return validate(cfg)
 

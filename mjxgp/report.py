@@ -29,7 +29,7 @@ from mjxgp.analysis import video as vid
 from mjxgp.analysis.replay import Replay, RunReplay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.cli import ConfigError
-from mjxgp.runfolder import device_kind, load_config
+from mjxgp.runfolder import device_kind, load_config, one_line
 from mjxgp.sim import SCENARIOS, Scenario
 from mjxgp.sim.reference import accurate_for
 from mjxgp.sim.terrain import LOW_SLOPE_SCALE, SLOPE_HEIGHT, height_np
@@ -138,6 +138,8 @@ def video_section(
         backend = vid.render_videos([j for _, j in jobs], progress=say)
     except vid.NoBackend as e:
         return [f"Video: skipped ({e})."]
+    except (RuntimeError, OSError, ValueError) as e:  # the replays' report is not lost to it
+        return [f"Video: failed ({one_line(e)}); the rest of the report stands."]
     md = [
         f"Rendered from the replays' joint positions (MJX, and the best in MuJoCo C at the "
         f"accurate settings) with MUJOCO_GL={backend}; the camera tracks the torso, the terrain "

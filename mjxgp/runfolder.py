@@ -398,7 +398,8 @@ def _restore_step(mngr: Any, step: int, like: Tree, check: Callable[[Tree], None
     return tree, meta
 
 
-def _one_line(e: Exception) -> str:
+def one_line(e: BaseException) -> str:
+    """An error as one line of at most ~200 characters, its type first."""
     # tensorstore's errors run to several hundred characters over many lines
     why = " ".join(str(e).split())
     why = why if len(why) <= 160 else why[:157] + "..."
@@ -440,11 +441,9 @@ def restore(
                 break
             except Exception as e:  # any failure means this step is unusable
                 if generation is not None:
-                    raise ValueError(
-                        f"{folder}: checkpoint {s} unusable ({_one_line(e)})"
-                    ) from None
+                    raise ValueError(f"{folder}: checkpoint {s} unusable ({one_line(e)})") from None
                 then = "set aside in corrupt/" if quarantine else "skipped"
-                why = _one_line(e)
+                why = one_line(e)
                 print(f"checkpoint {s}: unusable ({why}); {then}, trying the previous one")
                 bad.append(s)
     finally:

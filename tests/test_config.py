@@ -64,6 +64,23 @@ def test_unknown_scenario_name_in_an_experiment_file(tmp_path: Path) -> None:
         C.load_config([f"exp={bad}"])
 
 
+@pytest.mark.parametrize(
+    "text, named",
+    [
+        (b"[gp]\nlenght = 64\n", "gp.lenght"),
+        (b"population = 8.0\n", "population"),
+        (b'resume = "/elsewhere"\n', "resume"),  # a command's setting, not a file's
+        (b"\xff\xfe runs = 1\n", "unreadable"),
+    ],
+)
+def test_a_bad_experiment_file_is_named(tmp_path: Path, text: bytes, named: str) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(text)
+    with pytest.raises(ConfigError, match=named) as e:
+        C.load_config([f"exp={bad}"])
+    assert str(bad) in str(e.value)
+
+
 def test_smoke_experiment_is_tiny() -> None:
     cfg = C.load_config(["exp=smoke"])
     assert 8 <= cfg.population <= 16 and cfg.runs == 2 and cfg.controllers == (1, 2)
@@ -200,6 +217,21 @@ def test_extreme_values_are_accepted_or_name_the_key(key: str) -> None:
             C.load_config(["exp=smoke", f"{key}={value}"])
         except C.ConfigError as e:
             assert key in str(e), f"{key}={value}: {e}"
+
+
+@pytest.mark.parametrize(
+    "setting", ["sim.cpg.ramp_s=1e308", "sim.timestep=1e-320", "sim.cpg.control_dt=1e-320"]
+)
+def test_overflowing_values_name_the_section(setting: str) -> None:
+    with pytest.raises(C.ConfigError, match="sim"):
+        C.load_config(["exp=smoke", setting])
+
+
+def test_a_section_key_with_a_trailing_dot_is_named() -> None:
+    from mjxgp import cli
+
+    with pytest.raises(C.ConfigError, match=r"sim\. is a section; set its fields, e\.g\. sim\."):
+        cli.apply(TrainConfig(), {"sim.": "1"})
 
 
 @pytest.mark.parametrize(

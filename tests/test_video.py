@@ -55,3 +55,17 @@ def test_renders_a_few_frames(tmp_path) -> None:
     assert frame.shape == (180, 240, 3) and frame.std() > 10  # not a blank image
     md = "\n".join(report.video_section([("seed on up", job)], tmp_path))
     assert "(a.mp4)" in md and "![seed on up](a.gif)" in md and f"MUJOCO_GL={backend}" in md
+
+
+def test_a_video_that_fails_leaves_the_report(tmp_path) -> None:
+    backend, note = video.find_backend()
+    if backend is None:
+        pytest.skip(note)
+    sim = SimConfig()
+    qpos = np.full((4, build_model(sim).nq), np.nan)  # nothing to render
+    x = video.ground_grid(np.zeros_like(qpos))
+    job = video.VideoJob(
+        qpos, x, height_np(x, "flat"), 50.0, tmp_path / "a.mp4", tmp_path / "a.gif"
+    )
+    md = report.video_section([("nothing", job)], tmp_path)
+    assert md[0].startswith("Video: failed (") and "no finite qpos" in md[0]

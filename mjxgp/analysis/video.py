@@ -332,8 +332,11 @@ def render_videos(
                     say(line.rstrip())
             err.seek(0)
             if p.returncode != 0:
-                tail = "\n".join(err.read().strip().splitlines()[-5:])
-                raise RuntimeError(f"rendering with MUJOCO_GL={backend} failed:\n{tail}")
+                lines = err.read().strip().splitlines() or ["(no error output)"]
+                tail = "\n".join(lines[-5:])  # the error itself first: the traceback's last line
+                raise RuntimeError(
+                    f"rendering with MUJOCO_GL={backend} failed: {lines[-1]}\n{tail}"
+                )
     return backend
 
 
