@@ -229,6 +229,8 @@ def _to_literal(value: Any, tp: Any, key: str) -> Any:
     options = typing.get_args(tp)
     v = unquote(value) if isinstance(value, str) else value
     for c in options:
+        if isinstance(v, bool | float) and type(v) is not type(c):  # True == 1 == 1.0
+            continue
         if v == c or (isinstance(v, str) and not isinstance(c, str) and v == str(c)):
             return c
     raise ConfigError(f"{key}: {value!r} is not one of {', '.join(map(repr, options))}")
@@ -379,7 +381,7 @@ def parse_overrides(argv: Sequence[str], options: Any = None) -> dict[str, str]:
         flag = key.startswith("--")
         key = key.strip().removeprefix("--")
         if not sep and flag and key in kinds:
-            if kinds[key].type is bool:
+            if set(typing.get_args(kinds[key].type) or [kinds[key].type]) - {type(None)} == {bool}:
                 value = "true"
             elif args:
                 value = args.pop(0)

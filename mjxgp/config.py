@@ -412,6 +412,7 @@ def load_config(argv: Sequence[str]) -> TrainConfig:
         if str(source) == LATEST:
             source = latest_run(unquote(overrides.pop("exp", "")))
         out = unquote(overrides.pop("out", "")) or None
+        out = None if out is not None and is_none(out) else out
         if archive.is_archive(source) or source.is_file():
             try:
                 text = archive.read_text(source, "config.json")

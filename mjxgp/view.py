@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import sys
 
 from mjxgp import cli
 from mjxgp.export import Pick
@@ -47,6 +49,13 @@ def main(source: str, opts: ViewOptions) -> int:
     with cli.usage_errors(FileNotFoundError, ValueError):
         ch = champion.load_any(source, run=opts.run, controller=opts.controller)
         terrain, duration = live.stage_of(ch, opts.stage)
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise cli.ConfigError(
+            "view: needs a display (neither DISPLAY nor WAYLAND_DISPLAY is set); without one, "
+            "mjxgp.report renders videos"
+        )
     print(f"{ch.label} on {terrain} ({duration:g} s); close the window to quit")
     live.view(ch, terrain, duration, opts.speed)
     return 0

@@ -81,6 +81,21 @@ def test_a_bad_experiment_file_is_named(tmp_path: Path, text: bytes, named: str)
     assert str(bad) in str(e.value)
 
 
+def test_a_bool_or_float_is_no_controller(tmp_path: Path) -> None:
+    for bad in ("[true]", "[1.0]"):  # True == 1 == 1.0 in Python, not in a settings file
+        path = tmp_path / "c.toml"
+        path.write_text(f"controllers = {bad}\n")
+        with pytest.raises(ConfigError, match="controllers"):
+            C.load_config([f"exp={path}"])
+
+
+def test_a_bare_flag_sets_an_optional_bool() -> None:
+    from mjxgp import cli, report
+
+    got = cli.parse_overrides(["--training_layout", "video=false"], report.ReportOptions)
+    assert got == {"training_layout": "true", "video": "false"}
+
+
 def test_smoke_experiment_is_tiny() -> None:
     cfg = C.load_config(["exp=smoke"])
     assert 8 <= cfg.population <= 16 and cfg.runs == 2 and cfg.controllers == (1, 2)

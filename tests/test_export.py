@@ -10,6 +10,7 @@ import json
 import math
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -292,6 +293,11 @@ def test_view_arguments_and_stepping(champ, smoke_run, tmp_path) -> None:
     assert view.main([str(smoke_run), "speed=-1"]) == 2
     assert view.main([str(smoke_run), "colour=red"]) == 2
     assert view.main([]) == 2
+    with pytest.MonkeyPatch.context() as mp:  # no display: refused before any window
+        mp.delenv("DISPLAY", raising=False)
+        mp.delenv("WAYLAND_DISPLAY", raising=False)
+        mp.setattr(sys, "platform", "linux")
+        assert view.main([str(smoke_run)]) == 2
     assert live.stage_of(champ, "sine") == ("sine", 80.0)
     assert live.stage_of(champ, None) == (champ.scenario.terrains[0], champ.scenario.duration_s)
     sc = dataclasses.replace(champ.scenario, duration_s=0.4)

@@ -168,6 +168,12 @@ def test_pack_through_a_link_packs_the_folder(full_run: Path, tmp_path: Path) ->
     assert (back / "config.json").read_text() == (full_run / "config.json").read_text()
 
 
+def test_out_none_on_an_archive_means_beside_it(full_run: Path, tmp_path: Path) -> None:
+    arc = archive.pack(full_run, tmp_path / "job7.tar.gz")
+    for out in ("out=none", "out="):
+        assert C.load_config([f"resume={arc}", out]).out == str(tmp_path / "job7")
+
+
 def test_archive_cli(full_run: Path, tmp_path: Path, capsys) -> None:
     dest = tmp_path / "x.tar.gz"
     assert archive.main([str(full_run), f"out={dest}"]) == 0
