@@ -8,7 +8,9 @@ step is plain elementwise work over the batch (no gathers/scatters). Terminal va
 tokens are computed before the scan, outside the sequential part.
 
 Protected semantics (total: never raises, may return inf/nan which callers flag):
-  div(a, b) = 1            if |b| < 1e-6   (Koza's convention), else a / b
+  div(a, b) = 1            if |b| < 1e-6, else a / b   (Koza's protection gives 1 at b = 0;
+                                            the threshold is ours: the paper does not give
+                                            one, Open BEAGLE's stock division uses 1e-3)
   exp(x)    = exp(min(x, 80))              (exp(80) ~ 5.5e34 < float32 max; products can still
                                             overflow to inf)
   sigmoid(x) = 2 / (1 + exp(-5x)) - 1 = tanh(2.5 x)   (eq. 4; tanh form never overflows)
