@@ -57,7 +57,7 @@ def test_a_queue_starts_no_run_without_the_time_for_one(tmp_path: Path) -> None:
     assert not (tmp_path / "runs" / "first").exists()
 
 
-@pytest.mark.parametrize("seed", ["seed3", "seed4", "seed5", "seed6"])
+@pytest.mark.parametrize("seed", ["seed3", "seed4", "seed5", "seed6", "seed7"])
 def test_the_robust_comparison_table_reads_the_committed_pilot(seed: str) -> None:
     """robust_compare_issue12.sh's last step, on the CPU pilot in experiments/results: each
     run's line, its transfer figures as stored, and a clear error for a missing run."""
