@@ -265,8 +265,8 @@ def restored(cfg: TrainConfig, folder: Path) -> Begun | None:
             # starting over would cut the logs of the generations those checkpoints hold
             raise ConfigError(
                 f"resume: none of {folder}'s checkpoints {steps} can be read (each named "
-                "above); the folder is left as it was. Resume with the software that wrote "
-                "them, or start a new run"
+                "above); its checkpoints and logs are left as they were. Resume with the software "
+                "that wrote them, or start a new run"
             )
         print(f"{folder}: no checkpoint yet; starting from generation 0")
         return None
