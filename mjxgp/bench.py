@@ -253,14 +253,34 @@ def population(cfg: BenchConfig) -> Any:
     return init_population(jax.random.PRNGKey(cfg.seed), cfg.gp, cfg.population, False, seeds)
 
 
+def cpg_mismatch(run_cfg: Any, cfg: BenchConfig) -> str | None:
+    """What of the run's CPG (the controller its programs evolved in) ``cfg.sim`` and
+    ``cfg.reference`` do not share, with the settings that would; None if they share it."""
+    run_cpg = run_cfg.sim.cpg
+    lines = []
+    for where, cpg in (("sim", cfg.sim.cpg), ("reference", cfg.reference.cpg)):
+        for f in dataclasses.fields(run_cpg):
+            if getattr(cpg, f.name) != (v := getattr(run_cpg, f.name)):
+                lines.append(f"{where}.cpg.{f.name}={v}")
+    if not lines:
+        return None
+    return (
+        "its programs evolved under another CPG than this benchmark's; to replay them as they "
+        f"evolved, set {' '.join(lines)}"
+    )
+
+
 def run_population(cfg: BenchConfig) -> Any:
     """Programs[population, 4, L] from `cfg.population_from`, controller 1 of the first run:
     a run folder gives the population of its newest checkpoint; a run's best.jsonl gives the
     best individual of every generation (the controllers selection kept), parsed from their
     infix text."""
-    from mjxgp.runfolder import load_config, read_jsonl, restore
+    from mjxgp.runfolder import load_config, read_jsonl, restore, warn
 
     src = Path(cfg.population_from)
+    folder = src.parent if src.suffix == ".jsonl" else src
+    if (folder / "config.json").is_file() and (note := cpg_mismatch(load_config(folder), cfg)):
+        warn(f"population_from: {note}")
     if src.suffix == ".jsonl":
         best = [b for b in read_jsonl(src) if b["controller"] == 1]
         if not best:

@@ -139,6 +139,17 @@ def test_transfer_on_a_run_population(smoke_run, tmp_path) -> None:
     assert not np.array_equal(bench.transfer_worlds(cfg, 0.5).friction, other.friction)
 
 
+def test_population_from_a_run_of_another_cpg_warns(smoke_run, capsys) -> None:
+    # the smoke run ramps over 0.5 s; the defaults over 10 s
+    bench.population(bench.BenchConfig(population=2, population_from=str(smoke_run)))
+    err = capsys.readouterr().err
+    assert "sim.cpg.ramp_s=0.5" in err and "reference.cpg.ramp_s=0.5" in err
+    sim = SimConfig(cpg=CPGConfig(ramp_s=0.5))
+    cfg = bench.BenchConfig(population=2, population_from=str(smoke_run), sim=sim, reference=sim)
+    bench.population(cfg)
+    assert "population_from" not in capsys.readouterr().err
+
+
 def test_transfer_drift_is_taken_per_stage(smoke_run, monkeypatch) -> None:
     """On two stages, drifts of opposite sign must not cancel in |lateral| (eq. 8 takes it
     per stage); the worlds' outcomes are made up, so only the bookkeeping runs."""
