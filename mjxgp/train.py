@@ -401,6 +401,10 @@ def run(
     ec = C.evolve_config(cfg)
     evaluate_fn = make_evaluate(cfg)
     begun = restored(cfg, folder) if cfg.resume is not None else None
+    if begun is not None:  # summary.json must not tell of a later or finished state meanwhile
+        done = int(begun.state.generation) >= cfg.generations
+        extra = {"finished": done, "elapsed_s": begun.elapsed_s, "compile": ""}
+        runfolder.write_summary(cfg, folder, begun.state, extra)
     begun = begun or generation_zero(cfg, ec)
     logs = runfolder.Logs(cfg, folder, begun.generation, begun.init_stats)
     checkpoints = Checkpoints(cfg, folder, begun.generation)

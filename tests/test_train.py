@@ -147,6 +147,22 @@ def test_interrupt_then_resume(full_run: Path, tmp_path: Path, monkeypatch) -> N
     assert (out / "best.jsonl").read_text() == (full_run / "best.jsonl").read_text()
 
 
+def test_an_interrupted_resume_leaves_no_finished_summary(
+    full_run: Path, tmp_path: Path, monkeypatch
+) -> None:
+    out = tmp_path / "run"
+    assert _main(f"out={out}", "generations=2") == 0
+    assert json.loads((out / "summary.json").read_text())["finished"] is True
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evolve, "jit_step", interrupted)
+    assert train.main([f"resume={out}", "generations=3"], make_evaluate=make_fake_evaluate) == 130
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["finished"] is False and summary["generations"] == 2
+
+
 def test_corrupt_last_checkpoint_falls_back(full_run: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "run"
     shutil.copytree(full_run, out)
