@@ -279,7 +279,14 @@ def run_population(cfg: BenchConfig) -> Any:
 
     src = Path(cfg.population_from)
     folder = src.parent if src.suffix == ".jsonl" else src
-    if (folder / "config.json").is_file() and (note := cpg_mismatch(load_config(folder), cfg)):
+    # a run folder must have its config.json (load_config names what is wrong); a best.jsonl may
+    # lie alone
+    run_cfg = (
+        load_config(folder)
+        if src.suffix != ".jsonl" or (folder / "config.json").is_file()
+        else None
+    )
+    if run_cfg is not None and (note := cpg_mismatch(run_cfg, cfg)):
         warn(f"population_from: {note}")
     if src.suffix == ".jsonl":
         best = [b for b in read_jsonl(src) if b["controller"] == 1]
@@ -289,7 +296,6 @@ def run_population(cfg: BenchConfig) -> Any:
         texts = [b["infix"] for b in best if b["run"] == first]
         progs = parse_population(texts, cfg.gp, sensors=False)
     else:
-        run_cfg = load_config(src)
         if 1 not in run_cfg.controllers:
             raise ValueError(f"population_from: {src} evolved no controller 1 (open loop)")
         got = restore(src, run_cfg)

@@ -80,35 +80,31 @@ def _fmt_time(s: float) -> str:
     return f"{h}h{rem // 60:02d}m{rem % 60:02d}s" if h else f"{rem // 60}m{rem % 60:02d}s"
 
 
+def _redraw_parts(cfg: TrainConfig, shares: tuple, kind: str, what: str) -> str:
+    """``c1 0.2 % <kind> -> 96.0 % (1412 <what> redrawn, 30 rounds)`` per controller, from
+    (before, after, redrawn, rounds) arrays [R, C] of InitStats."""
+    before, after, redrawn, rounds = (np.asarray(x) for x in shares)
+    return "; ".join(
+        f"c{c} {100 * float(np.mean(before[:, ci])):.1f} % {kind} -> "
+        f"{100 * float(np.mean(after[:, ci])):.1f} % ({int(np.sum(redrawn[:, ci]))} {what} "
+        f"redrawn, {int(np.max(rounds[:, ci]))} rounds)"
+        for ci, c in enumerate(cfg.controllers)
+    )
+
+
 def init_line(cfg: TrainConfig, stats: Any, seconds: float) -> str:
     """``generation 0 feasible: c1 0.2 % as drawn -> 96.0 % (1412 programs redrawn, 30 rounds)``."""
     if cfg.init_redraws == 0:
         return "generation 0: no feasibility check (init_redraws=0)"
-    parts = []
-    for ci, c in enumerate(cfg.controllers):
-        before = 100 * float(np.mean(stats.feasible_before[:, ci]))
-        after = 100 * float(np.mean(stats.feasible[:, ci]))
-        redrawn, rounds = int(np.sum(stats.redrawn[:, ci])), int(np.max(stats.rounds[:, ci]))
-        parts.append(
-            f"c{c} {before:.1f} % as drawn -> {after:.1f} % "
-            f"({redrawn} programs redrawn, {rounds} rounds)"
-        )
-    return f"generation 0 feasible: {'; '.join(parts)} [{seconds:.1f} s]"
+    shares = (stats.feasible_before, stats.feasible, stats.redrawn, stats.rounds)
+    parts = _redraw_parts(cfg, shares, "as drawn", "programs")
+    return f"generation 0 feasible: {parts} [{seconds:.1f} s]"
 
 
 def invalid_line(cfg: TrainConfig, stats: Any) -> str:
     """``generation 0 evaluated: c2 48.6 % v_nan -> 0.0 % (243 individuals redrawn, 4 rounds)``."""
-    parts = []
-    for ci, c in enumerate(cfg.controllers):
-        before = 100 * float(np.mean(stats.invalid_before[:, ci]))
-        after = 100 * float(np.mean(stats.invalid[:, ci]))
-        redrawn = int(np.sum(stats.invalid_redrawn[:, ci]))
-        rounds = int(np.max(stats.invalid_rounds[:, ci]))
-        parts.append(
-            f"c{c} {before:.1f} % v_nan -> {after:.1f} % "
-            f"({redrawn} individuals redrawn, {rounds} rounds)"
-        )
-    return f"generation 0 evaluated: {'; '.join(parts)}"
+    shares = (stats.invalid_before, stats.invalid, stats.invalid_redrawn, stats.invalid_rounds)
+    return f"generation 0 evaluated: {_redraw_parts(cfg, shares, 'v_nan', 'individuals')}"
 
 
 def progress_line(cfg: TrainConfig, m: Any, g: int, elapsed: float, eta: float, eps: float) -> str:
