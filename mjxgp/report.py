@@ -3,8 +3,9 @@ one run, as report.md + PNGs, and videos (MP4 + GIF, ``video/``) of the best of 
 controller (``video_each_run=true``: of each run and controller) on each stage and on the full
 slope, where an OpenGL backend renders (mjxgp.analysis.video).
 
-Writes ``<run folder>/report/`` (or ``out=``). Every replay stacks all its individuals into one
-batched MJX call per scenario. ``replay_s`` shortens every replayed stage (tests, quick looks);
+Writes ``<run folder>/report/`` (or ``out=``), with ``claims.json``: the paper's claims the run
+tests, judged in MJX and in MuJoCo C at the accurate settings (mjxgp.analysis.claims). Every
+replay stacks all its individuals into one batched MJX call per scenario. ``replay_s`` shortens every replayed stage (tests, quick looks);
 stored fitnesses are only comparable with replays of the run's own duration. On the device
 kind the run was trained on, the best individuals are replayed where training evaluated them
 (its batch of runs x controllers x population worlds), so their fitnesses repeat exactly;
@@ -15,20 +16,23 @@ elsewhere (a GPU run on a CPU) in a small batch, which is what a CPU can afford
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mjxgp import cli, fsio
-from mjxgp.analysis import checks, figures, plausibility, replay
+from mjxgp.analysis import checks, claims, figures, plausibility, replay
 from mjxgp.analysis import video as vid
 from mjxgp.analysis.replay import Replay, RunReplay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.cli import ConfigError
+from mjxgp.config import TrainConfig
 from mjxgp.runfolder import device_kind, load_config, one_line
 from mjxgp.sim import SCENARIOS, Scenario
 from mjxgp.sim.reference import accurate_for
@@ -285,18 +289,24 @@ def table2_section(
     return md, full
 
 
-def slope_tests_section(run: Run, replay_s: float | None, say: Say) -> list[str]:
-    """Section 4.2's generalisation tests of slope specialists: converse and lower slopes."""
+def slope_tests_section(
+    run: Run, replay_s: float | None, say: Say
+) -> tuple[list[str], dict[str, Replay]]:
+    """Section 4.2's generalisation tests of slope specialists: converse and lower slopes; also
+    returns their replays ("converse", "lower": those the run's scenario has)."""
     cfg, sols = run.cfg, run.solutions
     md = ["## Converse and lower slopes", ""]
+    replays: dict[str, Replay] = {}
     tests = (
         (
+            "converse",
             "converse slope",
             checks.converse_scenario(cfg.scenario),
             "the paper's solutions all fell",
             "not a single-slope run",
         ),
         (
+            "lower",
             "lower slopes",
             checks.lower_scenario(cfg.scenario),
             f"{LOW_SLOPE_SCALE:g} x the height, {LOW_SLOPE_SCALE * SLOPE_HEIGHT * 100:.2f} cm; "
@@ -304,13 +314,13 @@ def slope_tests_section(run: Run, replay_s: float | None, say: Say) -> list[str]
             "no slope in the run's scenario",
         ),
     )
-    for name, sc, paper, why_not in tests:
+    for key, name, sc, paper, why_not in tests:
         if sc is None:
             md += [f"{name.capitalize()}: not applicable ({why_not}).", ""]
             continue
         sc = replay.with_duration(sc, replay_s)
         say(f"replaying {len(sols)} best individuals on the {name} {list(sc.terrains)}")
-        rp = replay.replay_solutions(sols, sc, cfg.sim, cfg.gp)
+        rp = replays[key] = replay.replay_solutions(sols, sc, cfg.sim, cfg.gp)
         md += [
             f"{name.capitalize()}: evolved on {list(cfg.scenario.terrains)}, replayed on "
             f"{list(sc.terrains)} ({paper}):",
@@ -318,7 +328,7 @@ def slope_tests_section(run: Run, replay_s: float | None, say: Say) -> list[str]
             checks.displacement_rows(sols, rp),
             "",
         ]
-    return md
+    return md, replays
 
 
 def seed_comparison_section(run: Run, rr: RunReplay) -> list[str]:
@@ -451,6 +461,186 @@ def plausibility_section(rows: Sequence[str]) -> list[str]:
     ]
 
 
+def _accurate_outcomes(
+    run: Run,
+    sols: Sequence[Solution],
+    scenario: Scenario,
+    say: Say,
+    known: Mapping[str, replay.Reference],
+    feedback: bool = True,
+) -> claims.Outcomes:
+    """``sols`` replayed in MuJoCo C at the accurate settings on ``scenario``; ``known``: replays
+    already made there (by label, sensors on), reused."""
+    acc = accurate_for(run.cfg.sim)
+    refs = []
+    for s in sols:
+        if feedback and s.label in known:
+            refs.append(known[s.label])
+            continue
+        say(
+            f"claims: {s.label} on {list(scenario.terrains)} in MuJoCo C, accurate"
+            + ("" if feedback else ", sensors zeroed")
+        )
+        refs.append(
+            replay.replay_reference(s.programs, scenario, acc, run.cfg.gp, feedback=feedback)
+        )
+    return claims.outcomes_of_references(scenario, refs)
+
+
+def _no_feedback_rows(outcomes: claims.Outcomes, rows: Sequence[int], n: int) -> claims.Outcomes:
+    """Outcomes of the individuals ``rows`` laid out over ``n`` (others: NaN / no fall)."""
+
+    def put(x: np.ndarray, fill: Any) -> np.ndarray:
+        full = np.full((n, *x.shape[1:]), fill, x.dtype)
+        full[list(rows)] = x
+        return full
+
+    o = outcomes
+    return claims.Outcomes(
+        o.scenario,
+        put(o.forward, np.nan),
+        put(o.lateral, np.nan),
+        put(o.fell, False),
+        put(o.invalid, False),
+    )
+
+
+def claims_tests(
+    run: Run,
+    rr: RunReplay,
+    mjx: Mapping[str, Replay | None],
+    replay_s: float | None,
+    accurate: Sequence[tuple[Solution, replay.Reference]] | None,
+    say: Say,
+) -> tuple[dict[str, claims.Outcomes], dict[str, claims.Outcomes] | None]:
+    """The replays the run's claims read (:func:`mjxgp.analysis.claims.needed_tests`), in MJX
+    (from the report's replays) and, unless ``accurate`` is None (reference=false), in MuJoCo
+    C at the accurate settings (``accurate``: the replays the report made there)."""
+    cfg, n = run.cfg, rr.n_best
+    best, seeds = rr.solutions[:n], rr.solutions[n:]
+    scenario = rr.replay.scenario
+    need = claims.needed_tests(cfg.scenario, cfg.controllers)
+    in_mjx = {
+        "own": claims.outcomes_of(rr.replay, range(n)),
+        "seeds": claims.outcomes_of(rr.replay, range(n, len(rr.solutions))),
+    }
+    in_mjx.update({k: claims.outcomes_of(v) for k, v in mjx.items() if v is not None})
+    if accurate is None:
+        return in_mjx, None
+    known = {s.label: ref for s, ref in accurate}
+    scenarios = {
+        "converse": checks.converse_scenario(cfg.scenario),
+        "lower": checks.lower_scenario(cfg.scenario),
+        "full_sine": SCENARIOS["full_sine"],
+    }
+    in_c: dict[str, claims.Outcomes] = {}
+    for test in need:
+        if test == "own":
+            in_c[test] = _accurate_outcomes(run, best, scenario, say, known)
+        elif test == "seeds":
+            in_c[test] = _accurate_outcomes(run, seeds, scenario, say, known)
+        elif test == "no_feedback":
+            c2 = [i for i, s in enumerate(best) if s.controller == 2]
+            sub = _accurate_outcomes(run, [best[i] for i in c2], scenario, say, {}, False)
+            in_c[test] = _no_feedback_rows(sub, c2, n)
+        else:
+            sc = replay.with_duration(scenarios[test], replay_s)
+            in_c[test] = _accurate_outcomes(run, best, sc, say, {})
+    return in_mjx, in_c
+
+
+def _provisional(run: Run, replay_s: float | None) -> str | None:
+    """Why the run's claims cannot count yet, or None: a finished full-size run."""
+    cfg = run.cfg
+    why = []
+    if run.generation < cfg.generations:
+        why.append(f"generation {run.generation} of {cfg.generations}")
+    paper = TrainConfig.__dataclass_fields__["population"].default
+    if cfg.population != paper:
+        why.append(f"population {cfg.population}, the paper's {paper}")
+    if replay.with_duration(cfg.scenario, replay_s) != cfg.scenario:
+        why.append(f"replays shortened to {replay_s:g} s")
+    return "; ".join(why) or None
+
+
+def _judged(c: claims.Claim) -> str:
+    word = {True: "holds", False: "fails", None: "not testable"}[c.holds]
+    return f"{word}: {c.ours}"
+
+
+def claims_section(
+    run: Run,
+    rr: RunReplay,
+    mjx: Mapping[str, Replay | None],
+    replay_s: float | None,
+    accurate: Sequence[tuple[Solution, replay.Reference]] | None,
+    out: Path,
+    say: Say,
+) -> list[str]:
+    """The paper's claims this run tests, judged in MJX and in MuJoCo C at the accurate
+    settings (:mod:`mjxgp.analysis.claims`); also writes them to ``claims.json``."""
+    cfg, n = run.cfg, rr.n_best
+    labels = [s.label for s in rr.solutions[:n]]
+    seed_labels = [s.label for s in rr.solutions[n:]]
+    ctl = [s.controller for s in rr.solutions[:n]]
+    in_mjx, in_c = claims_tests(run, rr, mjx, replay_s, accurate, say)
+    args = dict(seed_labels=seed_labels, metrics=run.metrics, generations=cfg.generations)
+    by_mjx = claims.claims_of(labels, ctl, in_mjx, **args)
+    by_c = claims.claims_of(labels, ctl, in_c, **args) if in_c is not None else [None] * len(by_mjx)
+    why = _provisional(run, replay_s)
+    rows = [
+        "| # | the paper's claim | paper | MJX | MuJoCo C accurate | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
+    record = []
+    for m, c in zip(by_mjx, by_c, strict=True):
+        v = claims.verdict(m.holds, None if c is None else c.holds, why)
+        c_text = "not run (reference=false)" if c is None else _judged(c)
+        rows.append(f"| {m.number} | {m.claim} | {m.paper} | {_judged(m)} | {c_text} | {v} |")
+        record.append(
+            {
+                "number": m.number,
+                "claim": m.claim,
+                "paper": m.paper,
+                "rule": m.rule,
+                "verdict": v,
+                "mjx": {"ours": m.ours, "holds": m.holds},
+                "mujoco_c_accurate": None if c is None else {"ours": c.ours, "holds": c.holds},
+            }
+        )
+    fsio.atomic_write_text(
+        out / "claims.json",
+        json.dumps(
+            {
+                "exp": cfg.exp,
+                "generation": run.generation,
+                "generations": cfg.generations,
+                "population": cfg.population,
+                "replay_s": replay_s,
+                "provisional": why,
+                "claims": record,
+            },
+            indent=1,
+        )
+        + "\n",
+    )
+    if not record:
+        return ["## The paper's claims", "", "This run's scenario tests none of them.", ""]
+    rules = [f"- {m.number}: holds when {m.rule}." for m in by_mjx]
+    return [
+        "## The paper's claims",
+        "",
+        "The claims of the README's table that this run tests, each run's best of each "
+        "controller one row of the paper's counts. A claim is reproduced only if it holds in "
+        "MuJoCo C at the accurate settings, in a finished full-size run. Also in `claims.json`.",
+        "",
+        *rows,
+        "",
+        *rules,
+        "",
+    ]
+
+
 def build_report(
     folder: str | Path,
     checkpoint: int | None = None,
@@ -490,7 +680,8 @@ def build_report(
     md += figures_section(run, rr, out)
     table2, full = table2_section(run, rr, out, replay_s, say)
     md += table2
-    md += slope_tests_section(run, replay_s, say)
+    slope_md, slope_replays = slope_tests_section(run, replay_s, say)
+    md += slope_md
     md += seed_comparison_section(run, rr)
     plaus = mjx_plausibility_rows(run, rr)
     accurate: list[tuple[Solution, replay.Reference]] = []
@@ -501,6 +692,8 @@ def build_report(
     else:
         md += ["## MJX vs MuJoCo C", "", "Skipped (reference=false).", ""]
     md += plausibility_section(plaus)
+    mjx_tests = {"no_feedback": rr.no_feedback, "full_sine": full, **slope_replays}
+    md += claims_section(run, rr, mjx_tests, replay_s, accurate if reference else None, out, say)
     md += ["## Video", ""]
     if video:
         best = [i for i in map(rr.best, cfg.controllers) if i is not None]

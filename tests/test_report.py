@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -41,6 +42,7 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
         "## Best solution vs best seed",
         "## MJX vs MuJoCo C",
         "## Plausibility",
+        "## The paper's claims",
         "## Video",
     ):
         assert heading in md
@@ -61,6 +63,14 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
     # trained on this device kind, so replayed where training evaluated them (training_layout)
     assert "replayed in the training's batch layout" in md
     assert "Lower slopes: not applicable" in md
+    # a flat run with both controllers tests claims 1 and 2, in MJX and in MuJoCo C, and a
+    # population-8 run with shortened replays only provisionally
+    found = json.loads((report_dir / "claims.json").read_text())
+    assert [c["number"] for c in found["claims"]] == [1, 2]
+    for c in found["claims"]:
+        assert c["mujoco_c_accurate"]["holds"] in (True, False) and c["mjx"]["ours"]
+        assert c["verdict"].startswith("provisional (population 8, the paper's 500)")
+        assert f"| {c['number']} | {c['claim']} |" in md
     # videos cost ~30 s of software rendering here: tests/test_video.py renders a few frames
     assert "Skipped (video=false)." in md.split("## Video")[1]
 

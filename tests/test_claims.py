@@ -1,0 +1,159 @@
+"""The paper's claims judged from hand-made outcomes: each rule holds, fails and is not
+testable where it should be."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mjxgp.analysis import claims
+from mjxgp.analysis.claims import Outcomes
+from mjxgp.sim import SCENARIOS
+
+FLAT, UP, UPDOWN = SCENARIOS["flat"], SCENARIOS["slope_up"], SCENARIOS["updown"]
+DOWN, FULL = SCENARIOS["slope_down"], SCENARIOS["full_sine"]
+
+
+def outcomes(scenario, forward, fell=None, invalid=None, lateral=None) -> Outcomes:
+    fwd = np.asarray(forward, float).reshape(-1, scenario.n_stages)
+    n = len(fwd)
+    return Outcomes(
+        scenario,
+        fwd,
+        np.zeros_like(fwd) if lateral is None else np.asarray(lateral, float).reshape(fwd.shape),
+        np.zeros(fwd.shape, bool) if fell is None else np.asarray(fell, bool).reshape(fwd.shape),
+        np.zeros(n, bool) if invalid is None else np.asarray(invalid, bool),
+    )
+
+
+def test_outcomes_score_eq_8_and_completeness_by_the_scenario() -> None:
+    o = outcomes(UP, [0.7, 0.7, 0.3], fell=[False, True, False], lateral=[0.1, 0.0, 0.0])
+    np.testing.assert_allclose(o.fitness, [0.6, 0.5, 0.3], atol=1e-6)
+    # past the slope's end (0.66 m) without a fall; 0.3 m stands at its foot
+    assert o.complete.tolist() == [True, False, False]
+    bad = outcomes(UP, [0.7], invalid=[True])
+    assert bad.fitness[0] == pytest.approx(0.7 - 10.0, abs=1e-6) and not bad.complete[0]
+
+
+def test_claim_1_needs_the_best_up_and_far_beyond_the_best_seed() -> None:
+    seeds = outcomes(FLAT, [0.4, 0.6])
+    labels, seed_labels = ["run0 c1", "run1 c1"], ["seed0", "seed1"]
+    ok = claims.beyond_seed(labels, outcomes(FLAT, [1.5, 0.9]), seed_labels, seeds)
+    assert ok.holds and "run0 c1 1.50 m" in ok.ours and "seed1 0.60 m: 2.5 times" in ok.ours
+    assert "2 of 2 bests beyond it" in ok.ours
+    near = claims.beyond_seed(labels, outcomes(FLAT, [1.1, 0.2]), seed_labels, seeds)
+    assert near.holds is False  # 1.8 times
+    # a fall costs 1 m (c_fall = 1): the fittest best is the one that stays up, not far enough
+    fell = claims.beyond_seed(
+        labels, outcomes(FLAT, [1.8, 1.0], fell=[True, False]), seed_labels, seeds
+    )
+    assert fell.holds is False and "run1 c1" in fell.ours
+
+
+def metrics(c1: list[float], c2: list[float], runs: int = 2) -> list[dict]:
+    """Both controllers' best fitness per generation, the same in every run."""
+    return [
+        {"generation": g, "run": r, "controller": c, "best_fitness": f}
+        for c, curve in ((1, c1), (2, c2))
+        for r in range(runs)
+        for g, f in enumerate(curve)
+    ]
+
+
+def test_claim_2_final_fitnesses_near_and_controller_2_ahead_early() -> None:
+    ctl = [1, 2, 1, 2]
+    end = outcomes(FLAT, [2.0, 2.1, 2.0, 2.1])
+    # 10 generations: "early" is generation 2
+    good = metrics(
+        [0.5, 0.6, 0.8, 1, 1, 1, 1.5, 1.8, 1.9, 2.0],
+        [0.5, 0.9, 1.2, 1.3, 1.4, 1.5, 1.6, 1.8, 2.0, 2.1],
+    )
+    c = claims.same_end_faster_start(ctl, end, good, 10)
+    assert c.holds and "generation 2 0.80 / 1.20" in c.ours
+    slow = metrics([0.5, 0.9, 1.2] + [2.0] * 7, [0.5, 0.6, 0.8] + [2.1] * 7)
+    assert claims.same_end_faster_start(ctl, end, slow, 10).holds is False
+    apart = metrics([0.5, 0.6, 0.8] + [1.0] * 7, [0.5, 0.9, 1.2] + [2.1] * 7)
+    assert claims.same_end_faster_start(ctl, end, apart, 10).holds is False
+    # near in training, apart in the replay
+    replay_apart = outcomes(FLAT, [2.0, 0.5, 2.0, 0.5])
+    assert claims.same_end_faster_start(ctl, replay_apart, good, 10).holds is False
+
+
+def test_claim_3_judges_only_the_bests_that_complete_their_own_slope() -> None:
+    own = outcomes(UP, [0.7, 0.7, 0.2])  # the third stays at the slope's foot
+    converse = outcomes(DOWN, [0.3, 0.4, 0.9], fell=[True, True, False])
+    lower = outcomes(SCENARIOS["slope_up"], [0.8, 0.9, 0.1])
+    c = claims.specialists(own, converse, lower)
+    assert c.holds and "2 of 3 bests complete ['up']" in c.ours and "2 of 2 fall" in c.ours
+    assert "(of all the bests: 2 of 3 and 2 of 3)" in c.ours
+    walks_converse = outcomes(DOWN, [0.9, 0.4, 0.9], fell=[False, True, False])
+    assert claims.specialists(own, walks_converse, lower).holds is False
+    fails_lower = outcomes(UP, [0.8, 0.5, 0.1])
+    assert claims.specialists(own, converse, fails_lower).holds is False
+    none = outcomes(UP, [0.2, 0.3, 0.1])
+    assert claims.specialists(none, converse, lower).holds is None
+
+
+def test_claims_4_to_6_on_an_up_and_down_run() -> None:
+    ctl = [1, 2, 1, 2]
+    # stage 0 is the climb; max_forward_m = 0.8 ends a complete stage
+    own = outcomes(
+        UPDOWN,
+        [[0.3, 0.8], [0.8, 0.8], [0.2, 0.8], [0.8, 0.8]],
+        fell=[[True, False], [False, False], [True, False], [False, False]],
+    )
+    c4 = claims.climbing_needs_feedback(ctl, own)
+    assert c4.holds and "falls climbing in 2 of 2" in c4.ours and "in 2 of 2" in c4.ours
+    c1_climbs = outcomes(UPDOWN, [[0.8, 0.8]] * 4)
+    assert claims.climbing_needs_feedback(ctl, c1_climbs).holds is False
+
+    zeroed = outcomes(
+        UPDOWN,
+        [[np.nan] * 2, [0.4, 0.8], [np.nan] * 2, [0.8, 0.3]],
+        fell=[[False] * 2, [True, False], [False] * 2, [False, True]],
+    )
+    c5 = claims.feedback_needed(ctl, own, zeroed)
+    assert c5.holds and "2 of 2 controller-2 bests" in c5.ours and "0 of 2 still do" in c5.ours
+    still = outcomes(
+        UPDOWN,
+        [[np.nan] * 2, [0.8, 0.8], [np.nan] * 2, [0.8, 0.3]],
+        fell=[[False] * 2, [False, False], [False] * 2, [False, True]],
+    )
+    assert claims.feedback_needed(ctl, own, still).holds is False
+    nobody = outcomes(UPDOWN, [[0.1, 0.1]] * 4)  # no controller-2 best completes the task
+    assert claims.feedback_needed(ctl, nobody, zeroed).holds is None
+
+    end = 1.17  # past the sine's end, 1.16 m
+    three = [1, 2, 2, 2]
+    full = outcomes(FULL, [0.2, end, end, 0.5])
+    c6 = claims.full_sine(three, full)
+    assert c6.holds and "controller 2: 2 of 3 walk it (controller 1: 0 of 1)" in c6.ours
+    assert claims.full_sine(three, outcomes(FULL, [end, end, 0.3, 0.5])).holds is False
+
+
+def test_a_run_tests_the_claims_of_its_scenario() -> None:
+    flat = {"own": outcomes(FLAT, [1.5, 1.4]), "seeds": outcomes(FLAT, [0.3])}
+    one = claims.claims_of(["run0 c1", "run1 c1"], [1, 1], flat, ["seed0"])
+    assert [c.number for c in one] == [1]
+    both = claims.claims_of(["run0 c1", "run0 c2"], [1, 2], flat, ["seed0"], metrics([1], [1]), 1)
+    assert [c.number for c in both] == [1, 2]
+    assert claims.needed_tests(UP, [1, 2]) == ("own", "converse", "lower")
+    assert claims.needed_tests(UPDOWN, [1]) == ("own", "full_sine")
+    ud = {
+        "own": outcomes(UPDOWN, [[0.8, 0.8]]),
+        "no_feedback": outcomes(UPDOWN, [[0.1, 0.1]]),
+        "full_sine": outcomes(FULL, [1.2]),
+    }
+    assert [c.number for c in claims.claims_of(["run0 c2"], [2], ud)] == [5, 6]
+
+
+def test_a_claim_counts_only_in_mujoco_c_and_in_a_finished_full_size_run() -> None:
+    assert claims.verdict(True, True, None) == "reproduced"
+    assert claims.verdict(False, True, None) == "reproduced in MuJoCo C (not in MJX)"
+    assert claims.verdict(True, False, None) == "not reproduced in MuJoCo C (holds in MJX)"
+    assert claims.verdict(True, None, None) == "not run in MuJoCo C"
+    assert claims.verdict(None, None, None) == "not testable in this run"
+    assert claims.verdict(None, None, "generation 37 of 100") == (
+        "not testable yet (generation 37 of 100)"
+    )
+    assert claims.verdict(True, True, "generation 37 of 100").startswith("provisional")
