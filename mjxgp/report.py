@@ -5,12 +5,12 @@ slope, where an OpenGL backend renders (mjxgp.analysis.video).
 
 Writes ``<run folder>/report/`` (or ``out=``), with ``claims.json``: the paper's claims the run
 tests, judged in MJX and in MuJoCo C at the accurate settings (mjxgp.analysis.claims). Every
-replay stacks all its individuals into one batched MJX call per scenario. ``replay_s`` shortens every replayed stage (tests, quick looks);
-stored fitnesses are only comparable with replays of the run's own duration. On the device
-kind the run was trained on, the best individuals are replayed where training evaluated them
-(its batch of runs x controllers x population worlds), so their fitnesses repeat exactly;
-elsewhere (a GPU run on a CPU) in a small batch, which is what a CPU can afford
-(``training_layout`` sets it either way).
+replay stacks all its individuals into one batched MJX call per scenario. ``replay_s`` shortens
+every replayed stage (tests, quick looks); stored fitnesses are only comparable with replays of
+the run's own duration. On the device kind the run was trained on, the best individuals are
+replayed where training evaluated them (its batch of runs x controllers x population worlds), so
+their fitnesses repeat exactly; elsewhere (a GPU run on a CPU) in a small batch, which is what a
+CPU can afford (``training_layout`` sets it either way).
 """
 
 from __future__ import annotations
