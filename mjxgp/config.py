@@ -231,9 +231,18 @@ def before_invalid_redraws(tree: dict[str, Any]) -> dict[str, Any]:
     return tree if "init_invalid_redraws" in tree else {**tree, "init_invalid_redraws": 0}
 
 
+def before_nan_while_live(tree: dict[str, Any]) -> dict[str, Any]:
+    """A stored config tree from before ``sim.nan_after_end`` existed: v_nan counted to the
+    stage's end, after a fall too, so such a run resumes and replays scoring it that way."""
+    sim = tree.get("sim")
+    if not isinstance(sim, dict) or "nan_after_end" in sim:
+        return tree
+    return {**tree, "sim": {**sim, "nan_after_end": True}}
+
+
 def stored_meaning(tree: dict[str, Any]) -> dict[str, Any]:
     """A stored config tree with the defaults of when it was written, where today's differ."""
-    return before_invalid_redraws(before_shared_copies(before_issue16(tree)))
+    return before_nan_while_live(before_invalid_redraws(before_shared_copies(before_issue16(tree))))
 
 
 def parse_stored(text: str, where: str) -> TrainConfig:

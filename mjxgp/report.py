@@ -32,7 +32,7 @@ from mjxgp.analysis import video as vid
 from mjxgp.analysis.replay import Replay, RunReplay
 from mjxgp.analysis.runs import Run, Solution, best_table, load_run, seed_solutions
 from mjxgp.cli import ConfigError
-from mjxgp.config import TrainConfig
+from mjxgp.config import TrainConfig, experiments, load_experiment
 from mjxgp.runfolder import device_kind, load_config, one_line
 from mjxgp.sim import SCENARIOS, Scenario
 from mjxgp.sim.reference import accurate_for
@@ -558,6 +558,13 @@ def _provisional(run: Run, replay_s: float | None) -> str | None:
     paper = TrainConfig.__dataclass_fields__["population"].default
     if cfg.population != paper:
         why.append(f"population {cfg.population}, the paper's {paper}")
+    if cfg.exp in experiments():  # the experiment file's runs and controllers are the paper's
+        exp = load_experiment(cfg.exp)
+        if cfg.runs < exp.get("runs", cfg.runs):
+            why.append(f"{cfg.runs} of the experiment's {exp['runs']} runs")
+        missing = sorted(set(exp.get("controllers", ())) - set(cfg.controllers))
+        if missing:
+            why.append(f"controller {', '.join(map(str, missing))} not run")
     if replay.with_duration(cfg.scenario, replay_s) != cfg.scenario:
         why.append(f"replays shortened to {replay_s:g} s")
     return "; ".join(why) or None

@@ -210,6 +210,10 @@ def test_a_config_from_before_shared_copies_resumes_without_them() -> None:
     del tree["init_invalid_redraws"]  # a run from before the redraws after evaluation
     assert C.from_dict(C.stored_meaning(tree)).init_invalid_redraws == 0
     assert C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).init_invalid_redraws == 8
+    tree = C.to_dict(SMOKE)
+    del tree["sim"]["nan_after_end"]  # a run from before v_nan stopped counting at a fall
+    assert C.from_dict(C.stored_meaning(tree)).sim.nan_after_end
+    assert not C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).sim.nan_after_end
 
 
 def test_generation_zero_is_redrawn_until_feasible() -> None:

@@ -328,3 +328,28 @@ def test_compacting_finished_worlds_changes_no_outcome(gp_programs, toy_physics)
     assert not np.any(active[:, -1])  # at the lowest stop every world finished
     assert np.any(full.fell) and not np.all(full.fell)
     assert len(np.unique(np.round(full.forward, 4))) > 10  # worlds of their own
+
+
+def test_v_nan_counts_while_the_stage_runs(toy_physics):
+    """A program that commands an impossible joint position only late in the stage (hip yaw
+    integrating a constant) scores v_nan when it gets there, but not once the stage has
+    ended: with fall_height above the standing torso (0.33 m) the robot "falls" in its first
+    period. sim.nan_after_end (the rule of older runs) counts it all the same. The MJX rollout
+    (toy physics: v_nan does not depend on it here), its compacting variant and MuJoCo C."""
+    late = ["-5.0*(z - 0.0)", "3.0", "-5.0*(z - 0.35)", "-5.0*(z - 0.7)"]
+    never = ["-5.0*(z - 0.0)", "1.0", "-5.0*(z - 0.35)", "-5.0*(z - 0.7)"]
+    cfg = GPConfig()
+    programs = parse_population([late, never], cfg)
+    scenario = Scenario(duration_s=1.0)
+    ramp = dataclasses.replace(SimConfig().cpg, ramp_s=0.5)
+    rhs = functools.partial(lowered_rhs, cfg=cfg)
+    first = jax.tree.map(lambda x: x[0], lower(programs))
+    for fall_height, after, want in ((0.2, False, True), (0.5, False, False), (0.5, True, True)):
+        sim = SimConfig(cpg=ramp, fall_height=fall_height, nan_after_end=after)
+        c = simulate_stage(rhs, first, scenario, 0, sim, feedback=False)
+        assert c.fell == (fall_height > 0.33) and c.invalid == want, (fall_height, after)
+        if fall_height < 0.33:  # the toy physics does not fall the way MuJoCo does
+            continue
+        for compact in (0, 1):
+            r = make_evaluator(scenario, dataclasses.replace(sim, compact_levels=compact))(programs)
+            assert np.asarray(r.fell).all() and np.asarray(r.invalid).tolist() == [want, False]

@@ -311,9 +311,9 @@ def feasible_offspring(
     Round r draws a whole candidate generation from the same parents and fitnesses with the
     key ``fold_in(key, r + 1)`` (selection, crossover and mutation all drawn anew), and every
     failing offspring that is not an elite takes its own slot's candidate if that one passes.
-    For controller 1 the check is exact (a failing individual would score v_nan), so this
-    spends no evaluation on a known failure. Deterministic per key; children and parents are
-    Programs[P, 4, L], fitness f32[P].
+    For controller 1 the check is exact over the whole stage (a failing individual scores
+    v_nan unless its stage ends first), so this spends no evaluation on a likely failure.
+    Deterministic per key; children and parents are Programs[P, 4, L], fitness f32[P].
     """
     n = children.ops.shape[0]
     varied = jnp.arange(n) >= min(gp_cfg.elitism, n)
@@ -487,8 +487,9 @@ def first_generation(
     paper checked its initial individuals in Webots, those that do are redrawn
     (:func:`redraw_invalid`) and generation 0 is evaluated again, up to ``rounds`` times.
 
-    The check without physics (:func:`feasible_population`) is exact for controller 1 only:
-    controller 2's programs read the sensors, which it can only hold at a standing robot's.
+    The check without physics (:func:`feasible_population`) is exact for controller 1 only
+    (over the whole stage; v_nan counts until a fall): controller 2's programs read the
+    sensors, which it can only hold at a standing robot's.
     Returns the step of the population kept, its metrics, and ``init`` with the invalid_*
     figures. A loop over at most ``rounds`` + 1 compiled steps, once per run (not jitted)."""
     random = jnp.arange(cfg.population) >= n_seeds

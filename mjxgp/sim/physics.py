@@ -115,9 +115,10 @@ class SimConfig:
         metadata={
             "help": "stop simulating finished worlds (fallen, blown up or at the stage's "
             "early stop): the physics batch halves, up to this many times, whenever the live "
-            "worlds fit in half of it, and stops when none is left. The programs of finished "
-            "worlds run on (v_nan still counts), controller 2's reading the sensors of the "
-            "period its world finished. Each level compiles its own copy of the step; 0: off"
+            "worlds fit in half of it, and stops when none is left; the outcomes are the full "
+            "batch's (with sim.nan_after_end, the programs of finished worlds run on, "
+            "controller 2's reading the sensors of the period its world finished). Each "
+            "level compiles its own copy of the step; 0: off"
         },
     )
     fall_height: float = dataclasses.field(
@@ -129,6 +130,15 @@ class SimConfig:
     fall_tilt_deg: float = dataclasses.field(
         default=50.0,
         metadata={"help": "a fall: the torso's up axis tilted more than this from vertical"},
+    )
+    # The paper's evaluation ends at a fall; going on would score what a fallen robot's
+    # programs do, and controller 2's read a fallen robot's sensors (issue 11, README).
+    nan_after_end: bool = dataclasses.field(
+        default=False,
+        metadata={
+            "help": "v_nan also counts after the stage's fall or early stop (the programs run "
+            "to its end): the rule of runs made before 2026-12-18; false: only while it runs"
+        },
     )
     robust: RobustConfig = dataclasses.field(
         default=RobustConfig(),

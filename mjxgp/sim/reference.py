@@ -245,7 +245,8 @@ def simulate_stage(
             d.qvel[0:2] += p.push
         steps = _physics_period(m, d, idx, pairs, tid, n_sub, q, arrival)
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
-        invalid = invalid or bool(bad) or not finite
+        # as the MJX rollout counts it: while the stage runs, unless sim.nan_after_end
+        invalid = invalid or ((sim.nan_after_end or not done) and (bool(bad) or not finite))
         if not done and finite:
             disp = d.xpos[torso, :2] - start
             if bool(_fallen(d.xpos[torso], d.xmat[torso][8], tid, sim)):

@@ -342,13 +342,14 @@ def end_period(
     live = ~w.done
     disp = jnp.where(live & finite, disp_now, w.disp)
     done = w.done | ~finite | fell_now | (disp[0] >= max_forward)
+    flagged = bad | ~finite  # v_nan, counted while the stage runs (unless sim.nan_after_end)
     return _World(
         data=d,
         z=z,
         disp=disp,
         done=done,
         fell=w.fell | (live & fell_now),
-        invalid=w.invalid | bad | ~finite,
+        invalid=w.invalid | (flagged if pl.sim.nan_after_end else live & flagged),
         start=w.start,
     )
 
@@ -768,7 +769,8 @@ def compacted_loop(
     def period(carry):
         k, full, raw, slots, data, starts, inputs = carry
         z, q, bad, extra = programs(k, full.z, raw)
-        full = dataclasses.replace(full, z=z, invalid=full.invalid | bad)
+        counted = bad if pl.sim.nan_after_end else bad & ~full.done  # as end_period counts
+        full = dataclasses.replace(full, z=z, invalid=full.invalid | counted)
         if slots.shape[0]:
             at = lambda a: a[slots]  # noqa: E731
             live = ~full.done[slots]
@@ -826,9 +828,10 @@ def compacting_evaluator(
     """nominal_evaluator that stops simulating finished worlds (sim.compact_levels,
     compacted_loop): the programs run every period on all worlds [N, S], the physics on
     slots holding the live ones. A finished world's displacement and fall are frozen as in
-    nominal_evaluator; what differs is that its physics after the end counts for nothing
-    (nominal_evaluator's v_nan also counts a blow-up after a fall) and that controller 2's
-    programs read the sensors of the period the world finished."""
+    nominal_evaluator, and its v_nan too (by default, sim.nan_after_end off), so the outcomes
+    are nominal_evaluator's. With sim.nan_after_end its programs' v_nan counts to the stage's
+    end as there, but they read the sensors of the period the world finished, and a physics
+    blow-up after the end counts for nothing (nominal_evaluator's counts it)."""
     cpg = pl.sim.cpg
     over_worlds = jax.vmap(  # over individuals, then stages
         jax.vmap(
