@@ -57,6 +57,50 @@ def test_a_queue_starts_no_run_without_the_time_for_one(tmp_path: Path) -> None:
     assert not (tmp_path / "runs" / "first").exists()
 
 
+def test_a_queue_starts_a_named_run_with_its_listed_settings(tmp_path: Path) -> None:
+    """train_exp.sh: a queue entry without settings and without a run folder takes its
+    settings from RUNS_FILE; one listed nowhere stops the queue (exit 2) before training.
+    A stand-in python3 records the command line instead of training."""
+    device = tmp_path / "experiments" / "device"
+    device.mkdir(parents=True)
+    for name in ("setup.sh", "train_exp.sh"):
+        (device / name).write_text((SCRIPTS[0].parent / name).read_text())
+    (device / "runs.txt").write_text("listed:exp=smoke,generations=2\nother:exp=flat\n")
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    stand_in = bin_dir / "python3"
+    stand_in.write_text('#!/bin/sh\necho "$@" >> "$CALLS"\n')
+    stand_in.chmod(0o755)
+    (tmp_path / "out").mkdir()
+    calls = tmp_path / "calls.txt"
+
+    def queue(entries: str) -> subprocess.CompletedProcess:
+        env = {
+            "PATH": f"{bin_dir}:/usr/bin:/bin",
+            "QUEUE": entries,
+            "BUDGET_S": "300",
+            "OUT": str(tmp_path / "out"),
+            "MJXGP_WHEELS": "/tmp/site",
+            "CALLS": str(calls),
+        }
+        return subprocess.run(
+            ["bash", "experiments/device/train_exp.sh"],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+
+    r = queue("listed")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert calls.read_text().split()[:4] == ["-m", "mjxgp.train", "exp=smoke", "generations=2"]
+    assert "out=runs/listed" in calls.read_text()
+    calls.unlink()
+    r = queue("unlisted listed")
+    assert r.returncode == 2 and "=== unlisted: no runs/unlisted to resume" in r.stdout
+    assert not calls.exists()  # nothing trained, and the queue stopped there
+
+
 @pytest.mark.parametrize("seed", ["seed3", "seed4", "seed5", "seed6", "seed7"])
 def test_the_robust_comparison_table_reads_the_committed_pilot(seed: str) -> None:
     """robust_compare_issue12.sh's last step, on the CPU pilot in experiments/results: each

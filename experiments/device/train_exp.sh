@@ -12,6 +12,9 @@
 # in order, each with what is left of BUDGET_S, the next only after one has finished, and none
 # with under MIN_S (default 60) seconds left. Every run that ran is packed. A finished run
 # resumed only says so, so a queue may be called again as it is.
+# A NAME without settings whose folder is not there yet is started with the settings that
+# $RUNS_FILE (default experiments/device/runs.txt: one NAME:SETTINGS a line) gives it, so a
+# campaign's queue need only name its runs; a name found nowhere is an error.
 # The compiled generation is kept too (setup.sh's pack_jax_cache): unpack $OUT/jaxcache.tar.gz
 # here and carry .jaxcache as well, and a call on the same card skips the compile.
 set -uo pipefail
@@ -39,6 +42,12 @@ for entry in $QUEUE; do
     python3 -m mjxgp.train resume=$run budget_s=$left jax_cache_dir=.jaxcache
   else
     settings=("${EXTRA[@]}")
+    if [ "$entry" = "$name" ] && [ ${#settings[@]} = 0 ]; then
+      entry=$(grep -m1 "^$name:" "${RUNS_FILE:-experiments/device/runs.txt}" 2>/dev/null)
+      if [ -z "$entry" ]; then
+        echo "=== $name: no runs/$name to resume and no settings to start it"; rc=2; break
+      fi
+    fi
     [ "$entry" != "$name" ] && IFS=, read -r -a settings <<<"${entry#*:}"
     python3 -m mjxgp.train "${settings[@]}" out=$run budget_s=$left jax_cache_dir=.jaxcache
   fi
