@@ -253,20 +253,28 @@ def population(cfg: BenchConfig) -> Any:
     return init_population(jax.random.PRNGKey(cfg.seed), cfg.gp, cfg.population, False, seeds)
 
 
-def cpg_mismatch(run_cfg: Any, cfg: BenchConfig) -> str | None:
-    """What of the run's CPG (the controller its programs evolved in) ``cfg.sim`` and
-    ``cfg.reference`` do not share, with the settings that would; None if they share it."""
-    run_cpg = run_cfg.sim.cpg
+EVOLVED_RULES = ("fall_height", "fall_tilt_deg", "nan_after_end")
+"""SimConfig fields that, with the CPG, are part of what a run's programs evolved under."""
+
+
+def evolved_mismatch(run_cfg: Any, cfg: BenchConfig) -> str | None:
+    """What of the run's CPG, fall rule and v_nan rule (what its programs evolved under)
+    ``cfg.sim`` and ``cfg.reference`` do not share, with the settings that would; None if they
+    share it."""
+    run_sim = run_cfg.sim
     lines = []
-    for where, cpg in (("sim", cfg.sim.cpg), ("reference", cfg.reference.cpg)):
-        for f in dataclasses.fields(run_cpg):
-            if getattr(cpg, f.name) != (v := getattr(run_cpg, f.name)):
+    for where, sim in (("sim", cfg.sim), ("reference", cfg.reference)):
+        for f in dataclasses.fields(run_sim.cpg):
+            if getattr(sim.cpg, f.name) != (v := getattr(run_sim.cpg, f.name)):
                 lines.append(f"{where}.cpg.{f.name}={v}")
+        for name in EVOLVED_RULES:
+            if getattr(sim, name) != (v := getattr(run_sim, name)):
+                lines.append(f"{where}.{name}={str(v).lower() if isinstance(v, bool) else v}")
     if not lines:
         return None
     return (
-        "its programs evolved under another CPG than this benchmark's; to replay them as they "
-        f"evolved, set {' '.join(lines)}"
+        "its programs evolved under another CPG, fall rule or v_nan rule than this "
+        f"benchmark's; to replay them as they evolved, set {' '.join(lines)}"
     )
 
 
@@ -286,7 +294,7 @@ def run_population(cfg: BenchConfig) -> Any:
         if src.suffix != ".jsonl" or (folder / "config.json").is_file()
         else None
     )
-    if run_cfg is not None and (note := cpg_mismatch(run_cfg, cfg)):
+    if run_cfg is not None and (note := evolved_mismatch(run_cfg, cfg)):
         warn(f"population_from: {note}")
     if src.suffix == ".jsonl":
         best = [b for b in read_jsonl(src) if b["controller"] == 1]
@@ -687,7 +695,8 @@ def bench_offspring(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str
     feasibility check of a `horizon`-second stage (evolve.feasible_offspring, training's
     offspring_redraws), at each of `cfg.offspring_rounds`: seconds, and the share of the
     offspring feasible before and after. Open loop. The fitnesses are random, except that an
-    individual failing the check scores -10 (v_nan, as controller 1 would in training)."""
+    individual failing the check scores -10 (v_nan, as controller 1 would in training unless
+    its robot fell first)."""
     from mjxgp.evolve import feasible_offspring
 
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)

@@ -565,7 +565,15 @@ def _provisional(run: Run, replay_s: float | None) -> str | None:
         missing = sorted(set(exp.get("controllers", ())) - set(cfg.controllers))
         if missing:
             why.append(f"controller {', '.join(map(str, missing))} not run")
-    if replay.with_duration(cfg.scenario, replay_s) != cfg.scenario:
+    paper_generations = TrainConfig.__dataclass_fields__["generations"].default
+    if cfg.generations < paper_generations:
+        why.append(f"{cfg.generations} generations, the paper's {paper_generations}")
+    full_sine = "full_sine" in claims.needed_tests(cfg.scenario, cfg.controllers)
+    shortened = replay.with_duration(cfg.scenario, replay_s) != cfg.scenario or (
+        full_sine
+        and replay.with_duration(SCENARIOS["full_sine"], replay_s) != SCENARIOS["full_sine"]
+    )
+    if shortened:
         why.append(f"replays shortened to {replay_s:g} s")
     return "; ".join(why) or None
 
@@ -601,7 +609,7 @@ def claims_section(
     ]
     record = []
     for m, c in zip(by_mjx, by_c, strict=True):
-        v = claims.verdict(m.holds, None if c is None else c.holds, why)
+        v = claims.verdict(m.holds, None if c is None else c.holds, why, c_run=c is not None)
         c_text = "not run (reference=false)" if c is None else _judged(c)
         rows.append(f"| {m.number} | {m.claim} | {m.paper} | {_judged(m)} | {c_text} | {v} |")
         record.append(

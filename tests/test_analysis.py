@@ -135,25 +135,26 @@ def test_touchdowns_are_contact_starts_while_active() -> None:
 
 
 def test_a_slope_stage_is_complete_only_once_crossed() -> None:
-    """Standing still at the slope's foot for the whole stage is not climbing it."""
+    """Standing still at the slope's foot for the whole stage is not climbing it: the toes
+    must get to the slope's end, 60 cm on (the paper's figure)."""
     from mjxgp.sim import SCENARIOS
 
-    fwd = np.array([[-0.005], [0.5], [0.7], [2.0]])
+    fwd = np.array([[-0.005], [0.5], [0.61], [2.0]])
     fell = np.array([[False], [False], [False], [True]])
     ok = np.zeros(4, bool)
-    for name in ("slope_up", "slope_down"):  # the slope ends 0.66 m ahead of the torso
+    for name in ("slope_up", "slope_down"):
         got = checks.stages_complete(SCENARIOS[name], fwd, fell, ok)
         np.testing.assert_array_equal(got[:, 0], [False, False, True, False])
     flat = checks.stages_complete(SCENARIOS["flat"], fwd, fell, ok)  # up all stage: complete
     np.testing.assert_array_equal(flat[:, 0], [True, True, True, False])
     assert not checks.stages_complete(SCENARIOS["flat"], fwd, fell, ~ok).any()  # v_nan
-    updown = SCENARIOS["updown"]  # both stages, and each to max_forward_m (0.8 m)
+    # up and down: each stage crossed, max_forward_m (0.8 m) need not be reached
     two = checks.stages_complete(
-        updown, np.array([[0.8, 0.7], [0.8, 0.8]]), np.zeros((2, 2), bool), ok[:2]
+        SCENARIOS["updown"], np.array([[0.8, 0.55], [0.61, 0.64]]), np.zeros((2, 2), bool), ok[:2]
     )
     np.testing.assert_array_equal(two, [[True, False], [True, True]])
-    assert checks.SLOPE_END_M == pytest.approx(0.66)
-    assert checks.FULL_SINE_END_M == pytest.approx(1.16)
+    assert checks.SLOPE_CROSSED_M == pytest.approx(0.60)
+    assert checks.FULL_SINE_CROSSED_M == pytest.approx(1.10)
 
 
 def test_converse_scenario() -> None:

@@ -2,6 +2,7 @@
 check's MuJoCo C path (timings themselves are never asserted)."""
 
 import dataclasses
+import json
 
 import jax
 import numpy as np
@@ -139,7 +140,9 @@ def test_transfer_on_a_run_population(smoke_run, tmp_path) -> None:
     assert not np.array_equal(bench.transfer_worlds(cfg, 0.5).friction, other.friction)
 
 
-def test_population_from_a_run_of_another_cpg_warns(smoke_run, capsys) -> None:
+def test_population_from_a_run_of_another_cpg_or_v_nan_rule_warns(
+    smoke_run, capsys, tmp_path
+) -> None:
     # the smoke run ramps over 0.5 s; the defaults over 10 s
     bench.population(bench.BenchConfig(population=2, population_from=str(smoke_run)))
     err = capsys.readouterr().err
@@ -148,6 +151,16 @@ def test_population_from_a_run_of_another_cpg_warns(smoke_run, capsys) -> None:
     cfg = bench.BenchConfig(population=2, population_from=str(smoke_run), sim=sim, reference=sim)
     bench.population(cfg)
     assert "population_from" not in capsys.readouterr().err
+    # a run from before v_nan stopped counting after a fall evolved under the old rule
+    old = tmp_path / "old"
+    old.mkdir()
+    tree = json.loads((smoke_run / "config.json").read_text())
+    del tree["sim"]["nan_after_end"]
+    (old / "config.json").write_text(json.dumps(tree))
+    (old / "best.jsonl").write_text((smoke_run / "best.jsonl").read_text())
+    bench.population(dataclasses.replace(cfg, population_from=str(old / "best.jsonl")))
+    err = capsys.readouterr().err
+    assert "sim.nan_after_end=true reference.nan_after_end=true" in err
 
 
 def test_transfer_drift_is_taken_per_stage(smoke_run, monkeypatch) -> None:

@@ -79,19 +79,26 @@ def test_claim_2_final_fitnesses_near_and_controller_2_ahead_early() -> None:
     assert claims.same_end_faster_start(ctl, replay_apart, good, 10).holds is False
 
 
-def test_claim_3_judges_only_the_bests_that_complete_their_own_slope() -> None:
+def test_claim_3_every_best_falls_on_the_converse_and_the_climbers_walk_lower() -> None:
     own = outcomes(UP, [0.7, 0.7, 0.2])  # the third stays at the slope's foot
-    converse = outcomes(DOWN, [0.3, 0.4, 0.9], fell=[True, True, False])
+    converse = outcomes(DOWN, [0.3, 0.4, 0.2], fell=[True, True, True])
     lower = outcomes(SCENARIOS["slope_up"], [0.8, 0.9, 0.1])
     c = claims.specialists(own, converse, lower)
-    assert c.holds and "2 of 3 bests complete ['up']" in c.ours and "2 of 2 fall" in c.ours
-    assert "(of all the bests: 2 of 3 and 2 of 3)" in c.ours
-    walks_converse = outcomes(DOWN, [0.9, 0.4, 0.9], fell=[False, True, False])
+    assert c.holds and "3 of 3 bests fall on ['down']" in c.ours
+    assert "2 of 3 complete ['up'], and of those 2 of 2 complete" in c.ours
+    # the one that never climbed its own slope walks the converse: the claim fails all the same
+    walks_converse = outcomes(DOWN, [0.3, 0.4, 0.9], fell=[True, True, False])
     assert claims.specialists(own, walks_converse, lower).holds is False
     fails_lower = outcomes(UP, [0.8, 0.5, 0.1])
     assert claims.specialists(own, converse, fails_lower).holds is False
     none = outcomes(UP, [0.2, 0.3, 0.1])
     assert claims.specialists(none, converse, lower).holds is None
+    assert claims.specialists(none, walks_converse, lower).holds is False
+
+
+def test_claim_2_without_training_curves_is_not_testable() -> None:
+    c = claims.same_end_faster_start([1, 2], outcomes(FLAT, [1.0, 1.0]), [], 10)
+    assert c.holds is None and "no training curves" in c.ours
 
 
 def test_claims_4_to_6_on_an_up_and_down_run() -> None:
@@ -131,6 +138,22 @@ def test_claims_4_to_6_on_an_up_and_down_run() -> None:
     assert claims.full_sine(three, outcomes(FULL, [end, end, 0.3, 0.5])).holds is False
 
 
+def test_the_paper_s_table_2_passes_claims_4_to_6() -> None:
+    """The paper's own Table 2 (3 runs per controller; forward displacements in m; its full
+    slope by Fig. 10, 1.7 m for the best) judged by our rules: claims 4, 5 and 6 hold."""
+    ctl = [1, 1, 1, 2, 2, 2]
+    fall = [[True, False]] * 3 + [[False, False]] * 3
+    table2 = [[0.2, 0.8], [0.2, 0.8], [0.2, 0.61], [0.75, 0.77], [0.6, 0.65], [0.61, 0.64]]
+    own = outcomes(UPDOWN, table2, fell=fall)
+    nan = [np.nan, np.nan]
+    zeroed = outcomes(UPDOWN, [nan] * 3 + [[0.3, 0.8]] * 3, fell=[[False] * 2] * 3 + fall[:3])
+    full = outcomes(FULL, [0.4, 0.3, 0.2, 1.7, 1.5, 0.9], fell=[True] * 3 + [False, False, True])
+    tests = {"own": own, "no_feedback": zeroed, "full_sine": full}
+    found = claims.claims_of([f"r{i}" for i in range(6)], ctl, tests)
+    assert [(c.number, c.holds) for c in found] == [(4, True), (5, True), (6, True)]
+    assert "controller 2 completes both stages in 3 of 3" in found[0].ours
+
+
 def test_a_run_tests_the_claims_of_its_scenario() -> None:
     flat = {"own": outcomes(FLAT, [1.5, 1.4]), "seeds": outcomes(FLAT, [0.3])}
     one = claims.claims_of(["run0 c1", "run1 c1"], [1, 1], flat, ["seed0"])
@@ -149,10 +172,12 @@ def test_a_run_tests_the_claims_of_its_scenario() -> None:
 
 def test_a_claim_counts_only_in_mujoco_c_and_in_a_finished_full_size_run() -> None:
     assert claims.verdict(True, True, None) == "reproduced"
-    assert claims.verdict(False, True, None) == "reproduced in MuJoCo C (not in MJX)"
-    assert claims.verdict(True, False, None) == "not reproduced in MuJoCo C (holds in MJX)"
-    assert claims.verdict(True, None, None) == "not run in MuJoCo C"
-    assert claims.verdict(None, None, None) == "not testable in this run"
+    assert claims.verdict(False, True, None) == "reproduced (fails in MJX)"
+    assert claims.verdict(None, True, None) == "reproduced (not testable in MJX)"
+    assert claims.verdict(True, False, None) == "not reproduced"
+    assert claims.verdict(True, None, None, c_run=False) == "not run in MuJoCo C"
+    # MuJoCo C ran, and the claim cannot be tested there (e.g. no best completes its slope)
+    assert claims.verdict(True, None, None) == "not testable in this run"
     assert claims.verdict(None, None, "generation 37 of 100") == (
         "not testable yet (generation 37 of 100)"
     )

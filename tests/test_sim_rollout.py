@@ -113,14 +113,18 @@ def test_c_marks_the_period_that_ends_a_stage_inactive_as_mjx_does():
     assert r.active[:ends].all() and not r.active[ends:].any()
 
 
-def test_accurate_settings_keep_the_controller_and_the_fall_rule():
+def test_accurate_settings_keep_the_controller_the_fall_and_the_v_nan_rules():
     from mjxgp.sim.cpg import CPGConfig
     from mjxgp.sim.reference import ACCURATE, accurate_for
 
-    run = SimConfig(cpg=CPGConfig(frequency_hz=0.5), fall_height=0.15, timestep=0.01)
+    run = SimConfig(
+        cpg=CPGConfig(frequency_hz=0.5), fall_height=0.15, timestep=0.01, nan_after_end=True
+    )
     acc = accurate_for(run)
     assert acc.cpg == run.cpg and (acc.fall_height, acc.fall_tilt_deg) == (0.15, 50.0)
-    assert dataclasses.replace(acc, cpg=ACCURATE.cpg, fall_height=ACCURATE.fall_height) == ACCURATE
+    assert acc.nan_after_end and not ACCURATE.nan_after_end
+    back = dict(cpg=ACCURATE.cpg, fall_height=ACCURATE.fall_height, nan_after_end=False)
+    assert dataclasses.replace(acc, **back) == ACCURATE
 
 
 def test_fast_settings_do_not_change_the_gait():
@@ -353,3 +357,25 @@ def test_v_nan_counts_while_the_stage_runs(toy_physics):
         for compact in (0, 1):
             r = make_evaluator(scenario, dataclasses.replace(sim, compact_levels=compact))(programs)
             assert np.asarray(r.fell).all() and np.asarray(r.invalid).tolist() == [want, False]
+
+
+def test_a_physics_blow_up_in_mujoco_c_scores_v_nan(monkeypatch):
+    """mj_step resets a state that blew up, so it never shows as non-finite: the reference path
+    reads MuJoCo's warnings instead, and scores v_nan and ends the stage as the MJX rollout
+    does (there the world restarts from its start)."""
+    from mjxgp.sim import reference
+
+    steps = {"n": 0}
+    ground = reference.place_ground
+
+    def kicked(d, idx, tid):  # an impossible velocity before the 30th physics step
+        steps["n"] += 1
+        if steps["n"] == 30:
+            d.qvel[:] = 1e12
+        ground(d, idx, tid)
+
+    monkeypatch.setattr(reference, "place_ground", kicked)
+    r = simulate_stage(gait.gait_rhs, gait.hand_tuned(), Scenario(duration_s=0.4), 0)
+    assert r.invalid and not r.fell
+    ended = int(np.flatnonzero(~r.active)[0])
+    assert ended == 5 and np.isfinite(r.forward)  # period 5 holds physics step 30

@@ -12,23 +12,30 @@ import numpy as np
 from mjxgp.analysis.replay import Replay
 from mjxgp.analysis.runs import Solution
 from mjxgp.sim import Scenario
-from mjxgp.sim.terrain import slope_end_x
+from mjxgp.sim.terrain import TOES_X, slope_end_x
 
-# The full sine (down then up) ends 2 L after the slope's start: "walked the whole path" means
-# the torso got past it without falling.
-FULL_SINE_END_M = slope_end_x("sine")
-SLOPE_END_M = slope_end_x("up")  # the end of one slope (up, down and the lower ones)
+
+def crossed_at(terrain: str) -> float | None:
+    """Forward displacement (m) at which the toes reach the end of the terrain's last slope,
+    None for flat ground: the paper's "from the starting point to the end of the slope, the
+    robot needs to walk over 60 cm" (10 cm to the slope, 50 cm of it)."""
+    end = slope_end_x(terrain)
+    return None if end is None else end - TOES_X
+
+
+SLOPE_CROSSED_M = crossed_at("up")  # one slope: up, down and the lower ones
+FULL_SINE_CROSSED_M = crossed_at("sine")  # down, then up
 
 COMPLETE_RULE = (
-    "a stage is *complete* when the robot did not fall, no v_nan was flagged, it reached "
-    "max_forward_m (scenarios that have one) and, on a slope, its torso got past the slope's "
-    f"end (forward >= {SLOPE_END_M:.2f} m: slope start + slope length; standing still on the "
-    "slope's foot is not completing it); on flat ground it is enough to stay up for the whole "
-    "stage"
+    "a stage is *complete* when the robot did not fall and no v_nan was flagged and, on a "
+    f"slope, its toes got to the slope's end (forward >= {SLOPE_CROSSED_M:.2f} m, the paper's "
+    "60 cm; standing still at the slope's foot is not completing it); on flat ground it is "
+    "enough to stay up for the whole stage. Reaching max_forward_m is not needed: it ends a "
+    "stage early, and the paper's controller-2 solutions completed their stages short of it"
 )
 FULL_PATH_RULE = (
-    f"*walks the whole path*: no fall, no v_nan and forward >= {FULL_SINE_END_M:.2f} m "
-    "(the end of the full sine: slope start + 2 x slope length)"
+    f"*walks the whole path*: no fall, no v_nan and forward >= {FULL_SINE_CROSSED_M:.2f} m "
+    "(the toes at the end of the full sine: 10 cm to it, then 2 x 50 cm)"
 )
 
 CONVERSE = {"up": "down", "down": "up"}
@@ -46,16 +53,14 @@ def stages_complete(
     """bool[N, S] by :data:`COMPLETE_RULE`: forward f[N, S] (m), fell bool[N, S], invalid
     bool[N]."""
     ok = ~fell & ~invalid[:, None]
-    if scenario.max_forward_m is not None:
-        ok = ok & (forward >= scenario.max_forward_m - 1e-6)
-    ends = [slope_end_x(t) for t in scenario.terrains]
-    need = np.array([-np.inf if e is None else e for e in ends])
+    ends = [crossed_at(t) for t in scenario.terrains]
+    need = np.array([-np.inf if e is None else e - 1e-6 for e in ends])  # 0.66 - 0.06 > 0.6
     return ok & (forward >= need)
 
 
 def walked_full_path(rp: Replay) -> np.ndarray:
     """bool[N]: :data:`FULL_PATH_RULE` on the (single-stage) full-sine replay: its stage
-    complete, the sine's end being FULL_SINE_END_M."""
+    complete, the sine crossed at FULL_SINE_CROSSED_M."""
     return completed(rp).all(axis=-1)
 
 

@@ -155,6 +155,9 @@ def _near(a: float, b: float) -> bool:
     return abs(a - b) <= NEAR_SAME * max(abs(a), abs(b))
 
 
+CLAIM_2 = "controllers 1 and 2 end near the same flat fitness; 2 climbs faster early"
+
+
 def same_end_faster_start(
     controllers: Sequence[int],
     best: Outcomes,
@@ -176,6 +179,10 @@ def same_end_faster_start(
     train_end = {c: _mean_at(curves[c], last) for c in (1, 2)}
     train_early = {c: _mean_at(curves[c], early) for c in (1, 2)}
     replay_end = {c: float(np.mean(f[ctl == c])) for c in (1, 2)}
+    if not all(curves.values()):  # no metrics.jsonl (or a controller missing from it)
+        ends = f"{replay_end[1]:.2f} / {replay_end[2]:.2f}"
+        ours = f"no training curves; replayed final mean c1 / c2 {ends}"
+        return Claim(2, CLAIM_2, "Fig. 4", ours, None, rule)
     ours = (
         f"final mean fitness c1 / c2: training {train_end[1]:.2f} / {train_end[2]:.2f}, "
         f"replayed {replay_end[1]:.2f} / {replay_end[2]:.2f}; at generation {early} "
@@ -188,7 +195,7 @@ def same_end_faster_start(
     )
     return Claim(
         2,
-        "controllers 1 and 2 end near the same flat fitness; 2 climbs faster early",
+        CLAIM_2,
         "Fig. 4",
         ours,
         bool(holds),
@@ -197,24 +204,28 @@ def same_end_faster_start(
 
 
 def specialists(own: Outcomes, converse: Outcomes, lower: Outcomes) -> Claim:
-    """Claim 3 (a single-slope run): the bests that complete their own slope fall on the
-    converse slope and complete the lower one."""
+    """Claim 3 (a single-slope run): every best falls on the converse slope (the paper tried
+    all its solutions there), and those that complete their own slope complete the lower one
+    (the paper: "a solution that is able to climb (descend) a specific slope is also able to
+    climb (descend) smaller slopes")."""
     rule = (
-        "every best that completes its own slope falls on the converse slope and completes "
-        "the lower slope; not testable when none completes its own"
+        "every best falls on the converse slope, and every best that completes its own slope "
+        "completes the lower slope; not testable when none falls short of the first and none "
+        "completes its own"
     )
     spec = own.complete
     n, n_all = int(spec.sum()), len(spec)
     falls = converse.fell.any(axis=-1)
-    walks_lower = lower.complete
-    fell, low = int(falls[spec].sum()), int(walks_lower[spec].sum())
+    low = int(lower.complete[spec].sum())
     ours = (
-        f"{of(n, n_all)} bests complete {list(own.scenario.terrains)}; of those, {of(fell, n)} "
-        f"fall on {list(converse.scenario.terrains)} and {of(low, n)} complete "
-        f"{list(lower.scenario.terrains)} (of all the bests: {of(int(falls.sum()), n_all)} and "
-        f"{of(int(walks_lower.sum()), n_all)})"
+        f"{of(int(falls.sum()), n_all)} bests fall on {list(converse.scenario.terrains)}; "
+        f"{of(n, n_all)} complete {list(own.scenario.terrains)}, and of those {of(low, n)} "
+        f"complete {list(lower.scenario.terrains)}"
     )
-    holds = None if n == 0 else (fell == n and low == n)
+    if not falls.all():
+        holds: bool | None = False
+    else:
+        holds = None if n == 0 else low == n
     return Claim(
         3,
         "slope specialists fall on the converse slope but walk lower slopes",
@@ -345,15 +356,17 @@ def claims_of(
     return []
 
 
-def verdict(holds_mjx: bool | None, holds_c: bool | None, provisional: str | None) -> str:
+def verdict(
+    holds_mjx: bool | None, holds_c: bool | None, provisional: str | None, c_run: bool = True
+) -> str:
     """The claims table's verdict: a claim is reproduced only if it holds in MuJoCo C at the
-    accurate settings, and only in a finished full-size run (``provisional``: why not)."""
+    accurate settings, and only in a finished full-size run (``provisional``: why not).
+    ``c_run``: whether MuJoCo C was run at all (a report with reference=false)."""
+    if not c_run:
+        return "not run in MuJoCo C"
     if holds_c is None:
-        if holds_mjx is not None:
-            return "not run in MuJoCo C"
         return "not testable" + (f" yet ({provisional})" if provisional else " in this run")
     if provisional:
         return f"provisional ({provisional}): {'holds' if holds_c else 'fails'} in MuJoCo C"
-    if holds_c:
-        return "reproduced" + ("" if holds_mjx else " in MuJoCo C (not in MJX)")
-    return "not reproduced" + (" in MuJoCo C (holds in MJX)" if holds_mjx else "")
+    mjx = {True: "", False: " (fails in MJX)", None: " (not testable in MJX)"}[holds_mjx]
+    return ("reproduced" if holds_c else "not reproduced") + mjx

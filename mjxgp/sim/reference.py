@@ -52,9 +52,14 @@ ACCURATE = SimConfig(
 
 def accurate_for(sim: SimConfig) -> SimConfig:
     """The reference settings for an individual evolved under ``sim``: ACCURATE's physics with
-    ``sim``'s controller (the CPG) and fall rule, which are part of what evolved, not physics."""
+    ``sim``'s controller (the CPG), fall rule and v_nan rule, which are part of what evolved,
+    not physics."""
     return dataclasses.replace(
-        ACCURATE, cpg=sim.cpg, fall_height=sim.fall_height, fall_tilt_deg=sim.fall_tilt_deg
+        ACCURATE,
+        cpg=sim.cpg,
+        fall_height=sim.fall_height,
+        fall_tilt_deg=sim.fall_tilt_deg,
+        nan_after_end=sim.nan_after_end,
     )
 
 
@@ -157,6 +162,20 @@ def _read_sensors(
     return (sensors if feedback else jnp.zeros_like(sensors)), arrival
 
 
+# mj_step resets a state that blew up (bad qpos, qvel or qacc) to the model's and warns:
+# a rise in these counts is the MJX rollout's non-finite state.
+BLOWUP_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+
+
+def blowups(d: mujoco.MjData) -> int:
+    """How many times MuJoCo has reset ``d`` after its state blew up."""
+    return sum(int(d.warning[w].number) for w in BLOWUP_WARNINGS)
+
+
 def _physics_period(
     m: mujoco.MjModel,
     d: mujoco.MjData,
@@ -243,8 +262,10 @@ def simulate_stage(
         z, q, bad, inputs = _controller(rhs, params, z, np.int32(k), sensors, leg_range, cpg)
         if p is not None and k == p.push_step:  # the kick comes after the sensors were read
             d.qvel[0:2] += p.push
+        reset_before = blowups(d)
         steps = _physics_period(m, d, idx, pairs, tid, n_sub, q, arrival)
         finite = bool(np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
+        finite = finite and blowups(d) == reset_before
         # as the MJX rollout counts it: while the stage runs, unless sim.nan_after_end
         invalid = invalid or ((sim.nan_after_end or not done) and (bool(bad) or not finite))
         if not done and finite:

@@ -32,7 +32,8 @@ up_low, down_low: up and down at LOW_SLOPE_SCALE x H, for the paper's "smaller s
 
 SLOPE_HEIGHT = 0.055  # m, H
 SLOPE_LENGTH = 0.5  # m, L (one half-period of the cosine)
-SLOPE_START_X = 0.16  # m: the slope begins 10 cm ahead of the toes (toes at x = 0.06 m)
+TOES_X = 0.06  # m: the soles' front edges ahead of the torso origin, standing (0.0575)
+SLOPE_START_X = TOES_X + 0.10  # m: the slope begins 10 cm ahead of the toes (the paper's)
 LOW_SLOPE_SCALE = 0.5  # the lower slopes: 2.75 cm high, steepest 4.9 degrees
 
 # per terrain id: profile (0 flat, 1 rise, 2 fall, 3 fall then rise) and height scale.
