@@ -567,7 +567,7 @@ def _provisional(run: Run, replay_s: float | None) -> str | None:
             why.append(f"controller {', '.join(map(str, missing))} not run")
     paper_generations = TrainConfig.__dataclass_fields__["generations"].default
     if cfg.generations < paper_generations:
-        why.append(f"{cfg.generations} generations, the paper's {paper_generations}")
+        why.append(f"{cfg.generations} of the paper's {paper_generations} generations")
     full_sine = "full_sine" in claims.needed_tests(cfg.scenario, cfg.controllers)
     shortened = replay.with_duration(cfg.scenario, replay_s) != cfg.scenario or (
         full_sine

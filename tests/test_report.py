@@ -69,7 +69,8 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
     assert [c["number"] for c in found["claims"]] == [1, 2]
     for c in found["claims"]:
         assert c["mujoco_c_accurate"]["holds"] in (True, False) and c["mjx"]["ours"]
-        assert c["verdict"].startswith("provisional (population 8, the paper's 500; 3 generations")
+        why = "provisional (population 8, the paper's 500; 3 of the paper's 100 generations)"
+        assert c["verdict"].startswith(why)
         assert f"| {c['number']} | {c['claim']} |" in md
     # videos cost ~30 s of software rendering here: tests/test_video.py renders a few frames
     assert "Skipped (video=false)." in md.split("## Video")[1]

@@ -292,7 +292,7 @@ def full_sine(controllers: Sequence[int], full: Outcomes) -> Claim:
     """Claim 6 (up-and-down): the controller-2 bests walk the whole sine (down, then up)."""
     rule = (
         f"at least {FULL_SINE_SHARE:.0%} of the controller-2 bests walk the whole path (no "
-        "fall, no v_nan, past the sine's end)"
+        "fall, no v_nan, the toes at the sine's end)"
     )
     ctl = np.asarray(controllers)
     walked = full.complete
