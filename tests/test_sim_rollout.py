@@ -359,7 +359,7 @@ def test_v_nan_counts_while_the_stage_runs(toy_physics):
             assert np.asarray(r.fell).all() and np.asarray(r.invalid).tolist() == [want, False]
 
 
-def test_a_physics_blow_up_in_mujoco_c_scores_v_nan(monkeypatch):
+def test_a_physics_blow_up_in_mujoco_c_scores_v_nan(monkeypatch, tmp_path):
     """mj_step resets a state that blew up, so it never shows as non-finite: the reference path
     reads MuJoCo's warnings instead, and scores v_nan and ends the stage as the MJX rollout
     does (there the world restarts from its start)."""
@@ -375,6 +375,7 @@ def test_a_physics_blow_up_in_mujoco_c_scores_v_nan(monkeypatch):
         ground(d, idx, tid)
 
     monkeypatch.setattr(reference, "place_ground", kicked)
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its warning to MUJOCO_LOG.TXT in the cwd
     r = simulate_stage(gait.gait_rhs, gait.hand_tuned(), Scenario(duration_s=0.4), 0)
     assert r.invalid and not r.fell
     ended = int(np.flatnonzero(~r.active)[0])
