@@ -131,8 +131,8 @@ class SimConfig:
         default=50.0,
         metadata={"help": "a fall: the torso's up axis tilted more than this from vertical"},
     )
-    # The paper's evaluation ends at a fall; going on would score what a fallen robot's
-    # programs do, and controller 2's read a fallen robot's sensors (issue 11, README).
+    # Going on after a fall would score what a fallen robot's programs do, and controller 2's
+    # would read a fallen robot's sensors (the paper does not say; README, "v_nan").
     nan_after_end: bool = dataclasses.field(
         default=False,
         metadata={
