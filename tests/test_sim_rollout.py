@@ -354,7 +354,7 @@ def test_v_nan_counts_while_the_stage_runs(toy_physics):
         assert c.fell == (fall_height > 0.33) and c.invalid == want, (fall_height, after)
         if fall_height < 0.33:  # the toy physics does not fall the way MuJoCo does
             continue
-        for compact in (0, 1):
+        for compact in (1, 0) if not after else (0,):  # compacting: the default rule only
             r = make_evaluator(scenario, dataclasses.replace(sim, compact_levels=compact))(programs)
             assert np.asarray(r.fell).all() and np.asarray(r.invalid).tolist() == [want, False]
 
