@@ -51,7 +51,7 @@ from mjxgp.sim.model import robot_index, robot_spec
 from mjxgp.sim.openloop import make_feasibility_check, open_loop_controls
 from mjxgp.sim.physics import build_model, fallen, initial_data
 from mjxgp.sim.randomise import TRANSFER_STREAM, RobustConfig, draw_worlds, nominal
-from mjxgp.sim.reference import ACCURATE, simulate_stage
+from mjxgp.sim.reference import ACCURATE, EVOLVED_UNDER, simulate_stage
 from mjxgp.sim.rollout import lowered_rhs
 from mjxgp.sim.terrain import terrain_id
 from mjxgp.timing import interleaved, timed
@@ -253,10 +253,6 @@ def population(cfg: BenchConfig) -> Any:
     return init_population(jax.random.PRNGKey(cfg.seed), cfg.gp, cfg.population, False, seeds)
 
 
-EVOLVED_RULES = ("fall_height", "fall_tilt_deg", "nan_after_end")
-"""SimConfig fields that, with the CPG, are part of what a run's programs evolved under."""
-
-
 def evolved_mismatch(run_cfg: Any, cfg: BenchConfig) -> str | None:
     """What of the run's CPG, fall rule and v_nan rule (what its programs evolved under)
     ``cfg.sim`` and ``cfg.reference`` do not share, with the settings that would; None if they
@@ -267,7 +263,7 @@ def evolved_mismatch(run_cfg: Any, cfg: BenchConfig) -> str | None:
         for f in dataclasses.fields(run_sim.cpg):
             if getattr(sim.cpg, f.name) != (v := getattr(run_sim.cpg, f.name)):
                 lines.append(f"{where}.cpg.{f.name}={v}")
-        for name in EVOLVED_RULES:
+        for name in (f for f in EVOLVED_UNDER if f != "cpg"):  # the CPG field by field, above
             if getattr(sim, name) != (v := getattr(run_sim, name)):
                 lines.append(f"{where}.{name}={str(v).lower() if isinstance(v, bool) else v}")
     if not lines:

@@ -50,17 +50,15 @@ ACCURATE = SimConfig(
 )
 
 
+EVOLVED_UNDER = ("cpg", "fall_height", "fall_tilt_deg", "nan_after_end")
+"""SimConfig fields that are part of what a run's programs evolved under, not physics: the
+controller (the CPG), the fall rule and the v_nan rule."""
+
+
 def accurate_for(sim: SimConfig) -> SimConfig:
     """The reference settings for an individual evolved under ``sim``: ACCURATE's physics with
-    ``sim``'s controller (the CPG), fall rule and v_nan rule, which are part of what evolved,
-    not physics."""
-    return dataclasses.replace(
-        ACCURATE,
-        cpg=sim.cpg,
-        fall_height=sim.fall_height,
-        fall_tilt_deg=sim.fall_tilt_deg,
-        nan_after_end=sim.nan_after_end,
-    )
+    ``sim``'s :data:`EVOLVED_UNDER` fields."""
+    return dataclasses.replace(ACCURATE, **{f: getattr(sim, f) for f in EVOLVED_UNDER})
 
 
 @dataclasses.dataclass(frozen=True)
