@@ -22,7 +22,6 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -487,24 +486,6 @@ def _accurate_outcomes(
     return claims.outcomes_of_references(scenario, refs)
 
 
-def _no_feedback_rows(outcomes: claims.Outcomes, rows: Sequence[int], n: int) -> claims.Outcomes:
-    """Outcomes of the individuals ``rows`` laid out over ``n`` (others: NaN / no fall)."""
-
-    def put(x: np.ndarray, fill: Any) -> np.ndarray:
-        full = np.full((n, *x.shape[1:]), fill, x.dtype)
-        full[list(rows)] = x
-        return full
-
-    o = outcomes
-    return claims.Outcomes(
-        o.scenario,
-        put(o.forward, np.nan),
-        put(o.lateral, np.nan),
-        put(o.fell, False),
-        put(o.invalid, False),
-    )
-
-
 def claims_tests(
     run: Run,
     rr: RunReplay,
@@ -542,7 +523,7 @@ def claims_tests(
         elif test == "no_feedback":
             c2 = [i for i, s in enumerate(best) if s.controller == 2]
             sub = _accurate_outcomes(run, [best[i] for i in c2], scenario, say, {}, False)
-            in_c[test] = _no_feedback_rows(sub, c2, n)
+            in_c[test] = replay.expand(sub, c2, n)  # laid out over the bests, as in MJX
         else:
             sc = replay.with_duration(scenarios[test], replay_s)
             in_c[test] = _accurate_outcomes(run, best, sc, say, {})

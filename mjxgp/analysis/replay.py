@@ -126,8 +126,9 @@ def take(rp: Replay, idx: Sequence[int]) -> Replay:
     return _per_individual(rp, lambda x: x[sel])
 
 
-def expand(rp: Replay, idx: Sequence[int], n: int) -> Replay:
-    """A replay of the subset ``idx`` laid out over all ``n`` solutions (others: NaN / False)."""
+def expand(rp: Any, idx: Sequence[int], n: int) -> Any:
+    """A replay of the subset ``idx`` laid out over all ``n`` solutions (others: NaN / False).
+    Also any other frozen dataclass of per-individual arrays (claims.Outcomes)."""
 
     def put(x: np.ndarray) -> np.ndarray:
         fill = np.nan if np.issubdtype(x.dtype, np.floating) else False
