@@ -315,16 +315,25 @@ TESTS = ("own", "seeds", "converse", "lower", "no_feedback", "full_sine")
 bests on the converse and lower slopes, the bests with their sensors zeroed, on the full sine."""
 
 
-def needed_tests(scenario: Scenario, controllers: Sequence[int]) -> tuple[str, ...]:
-    """Which of :data:`TESTS` the run's claims need, from its scenario and controllers."""
+def experiment_kind(scenario: Scenario) -> str | None:
+    """Which of the paper's experiments a scenario is: "flat", "slope" (one slope, up or down),
+    "updown", or None (none of them: it tests no claim)."""
     t = tuple(scenario.terrains)
     if t == ("flat",):
-        return ("own", "seeds")
+        return "flat"
     if len(t) == 1 and t[0] in ("up", "down"):
-        return ("own", "converse", "lower")
+        return "slope"
     if sorted(t) == ["down", "up"]:
+        return "updown"
+    return None
+
+
+def needed_tests(scenario: Scenario, controllers: Sequence[int]) -> tuple[str, ...]:
+    """Which of :data:`TESTS` the run's claims need, from its scenario and controllers."""
+    kind = experiment_kind(scenario)
+    if kind == "updown":
         return ("own", "no_feedback", "full_sine") if 2 in controllers else ("own", "full_sine")
-    return ()
+    return {"flat": ("own", "seeds"), "slope": ("own", "converse", "lower")}.get(kind, ())
 
 
 def claims_of(
@@ -339,16 +348,16 @@ def claims_of(
     ``labels`` order; "seeds" in ``seed_labels`` order). A flat run tests 1 (and 2 with both
     controllers), a single-slope run 3, an up-and-down run 4 (both controllers), 5 and 6."""
     own = tests["own"]
-    t = tuple(own.scenario.terrains)
+    kind = experiment_kind(own.scenario)
     both = {1, 2} <= set(controllers)
-    if t == ("flat",):
+    if kind == "flat":
         out = [beyond_seed(labels, own, seed_labels, tests["seeds"])]
         if both:
             out.append(same_end_faster_start(controllers, own, metrics, generations))
         return out
-    if len(t) == 1 and t[0] in ("up", "down"):
+    if kind == "slope":
         return [specialists(own, tests["converse"], tests["lower"])]
-    if sorted(t) == ["down", "up"]:
+    if kind == "updown":
         out = [climbing_needs_feedback(controllers, own)] if both else []
         if 2 in controllers:
             out.append(feedback_needed(controllers, own, tests["no_feedback"]))
