@@ -217,6 +217,13 @@ class InitStats:
     invalid_rounds: jax.Array
 
 
+def _not_evaluated(before, after, redrawn, rounds) -> InitStats:
+    """InitStats of a check without physics; the invalid_* figures come with generation 0's
+    evaluation (:func:`first_generation`)."""
+    unknown, zero = jnp.float32(jnp.nan), jnp.int32(0)
+    return InitStats(before, after, redrawn, rounds, unknown, unknown, zero, zero)
+
+
 # fold_in constant of generation 0's redraws after an evaluation (split(k)[i] is fold_in(k, i),
 # so never 0 or 1; EVAL_STREAM is the perturbed worlds')
 INIT_EVAL_STREAM = 0x1E7B
@@ -272,8 +279,7 @@ def feasible_population(
     init = (pop, ok, jnp.int32(0), jnp.int32(0))
     pop, ok, redrawn, r = jax.lax.while_loop(cond, body, init)
     after = jnp.mean(jnp.all(ok, -1)[n_seeds:].astype(jnp.float32))
-    unknown, zero = jnp.float32(jnp.nan), jnp.int32(0)
-    return pop, InitStats(before, after, redrawn, r, unknown, unknown, zero, zero)
+    return pop, _not_evaluated(before, after, redrawn, r)
 
 
 @jax.tree_util.register_dataclass
@@ -399,7 +405,7 @@ def init_state(
         pop = gp.init_population(draw_key, cfg.gp, n, sensors, seeds)
         if feasible_fn is None or cfg.init_redraws == 0:
             unknown, zero = jnp.float32(jnp.nan), jnp.int32(0)
-            return pop, InitStats(unknown, unknown, zero, zero, unknown, unknown, zero, zero)
+            return pop, _not_evaluated(unknown, unknown, zero, zero)
         return feasible_population(
             redraw_key, pop, n_seeds, sensors, feasible_fn, cfg.gp, cfg.init_redraws, cfg.init_pool
         )
