@@ -125,3 +125,34 @@ def test_the_robust_comparison_table_reads_the_committed_pilot(seed: str) -> Non
     assert block[-1].startswith(f"    champion (generation {champion},")
     with pytest.raises(SystemExit, match="no such run folder"):
         mod.table(folder, ["k8"])
+
+
+def test_the_carry_size_counts_tracked_files_and_carried_paths(tmp_path: Path) -> None:
+    """carry_size.sh: tracked files plus the carried paths against 64 MiB; a call that would be
+    refused for its size exits 1 (a sparse file stands in for the wheels)."""
+    repo = tmp_path / "repo"
+    (repo / "experiments" / "device").mkdir(parents=True)
+    script = repo / "experiments" / "device" / "carry_size.sh"
+    script.write_text((SCRIPTS[0].parent / "carry_size.sh").read_text())
+    (repo / ".gitignore").write_text("/big/\n/small/\n")
+    (repo / "tracked.bin").write_bytes(b"x" * 2 * 1024 * 1024)
+    for name, mib in (("big", 63), ("small", 1)):
+        (repo / name).mkdir()
+        with open(repo / name / "w.whl", "wb") as f:
+            f.truncate(mib * 1024 * 1024)
+    git = ["git", "-c", "user.email=t@t", "-c", "user.name=t"]
+    subprocess.run(["git", "init", "-q"], cwd=repo, check=True)
+    subprocess.run([*git, "add", "."], cwd=repo, check=True)
+    subprocess.run([*git, "commit", "-qm", "t"], cwd=repo, check=True)
+
+    def size(*carry: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            ["bash", str(script), *carry], cwd=repo, capture_output=True, text=True
+        )
+
+    r = size("small", "missing")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "tracked files" in r.stdout and "absent" in r.stdout
+    assert "(61.0 MiB left)" in r.stdout  # 64 - 2 tracked - 1 carried (and .gitignore's bytes)
+    r = size("big")
+    assert r.returncode == 1 and "would be refused" in r.stdout
