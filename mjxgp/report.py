@@ -22,6 +22,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -564,6 +565,54 @@ def _judged(c: claims.Claim) -> str:
     return f"{word}: {c.ours}"
 
 
+def _labelled(
+    tests: Mapping[str, claims.Outcomes],
+    labels: Sequence[str],
+    seed_labels: Sequence[str],
+    controllers: Sequence[int],
+    need: Sequence[str],
+) -> dict[str, tuple[list[str], claims.Outcomes]]:
+    """The outcomes of the tests ``need`` with their labels (claims.evidence): the seeds under
+    their own, the disabled-feedback test for the controller-2 bests only (its other rows are
+    placeholders)."""
+    out = {}
+    for name, o in tests.items():
+        if name not in need:
+            continue
+        if name == "seeds":
+            out[name] = (list(seed_labels), o)
+        elif name == "no_feedback":
+            rows = [i for i, c in enumerate(controllers) if c == 2]
+            out[name] = ([labels[i] for i in rows], o.take(rows))
+        else:
+            out[name] = (list(labels), o)
+    return out
+
+
+def _evidence_table(ev_mjx: Mapping[str, list], ev_c: Mapping[str, list] | None) -> list[str]:
+    """Markdown: each individual in each test the claims read, in MJX and in MuJoCo C."""
+
+    def stages(e: Mapping[str, Any]) -> str:
+        cells = map(checks.cell, e["forward_m"], e["lateral_m"], e["fell"])
+        return "; ".join(cells) + (" (v_nan)" if e["invalid"] else "")
+
+    rows = [
+        "| test | solution | terrains | MJX (fwd / lat m) | complete | MuJoCo C accurate "
+        "| complete |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for test, entries in ev_mjx.items():
+        in_c = (ev_c or {}).get(test)
+        for j, e in enumerate(entries):
+            c = in_c[j] if in_c else None
+            c_cells = ("not run", "-") if c is None else (stages(c), checks.yes_no(c["complete"]))
+            rows.append(
+                f"| {test} | {e['label']} | {', '.join(e['terrains'])} | {stages(e)} | "
+                f"{checks.yes_no(e['complete'])} | {c_cells[0]} | {c_cells[1]} |"
+            )
+    return rows
+
+
 def claims_section(
     run: Run,
     rr: RunReplay,
@@ -580,6 +629,11 @@ def claims_section(
     seed_labels = [s.label for s in rr.solutions[n:]]
     ctl = [s.controller for s in rr.solutions[:n]]
     in_mjx, in_c = claims_tests(run, rr, mjx, replay_s, accurate, say)
+    need = claims.needed_tests(cfg.scenario, cfg.controllers)
+    ev_mjx, ev_c = (
+        None if t is None else claims.evidence(_labelled(t, labels, seed_labels, ctl, need))
+        for t in (in_mjx, in_c)
+    )
     args = dict(seed_labels=seed_labels, metrics=run.metrics, generations=cfg.generations)
     by_mjx = claims.claims_of(labels, ctl, in_mjx, **args)
     by_c = claims.claims_of(labels, ctl, in_c, **args) if in_c is not None else [None] * len(by_mjx)
@@ -615,6 +669,7 @@ def claims_section(
                 "replay_s": replay_s,
                 "provisional": why,
                 "claims": record,
+                "evidence": {"mjx": ev_mjx, "mujoco_c_accurate": ev_c},
             },
             indent=1,
         )
@@ -633,6 +688,11 @@ def claims_section(
         *rows,
         "",
         *rules,
+        "",
+        "What each individual did in each test the claims read (forward / lateral per stage, or "
+        "fall; complete: the rule above):",
+        "",
+        *_evidence_table(ev_mjx, ev_c),
         "",
     ]
 

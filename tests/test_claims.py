@@ -35,6 +35,41 @@ def test_outcomes_score_eq_8_and_completeness_by_the_scenario() -> None:
     assert bad.fitness[0] == pytest.approx(0.7 - 10.0, abs=1e-6) and not bad.complete[0]
 
 
+def test_the_evidence_lists_each_individual_s_outcome_in_each_test() -> None:
+    """claims.evidence: the rows the claims count, one per individual and test, JSON-ready;
+    Outcomes.take keeps the rows asked for; labels that do not match the rows are an error."""
+    import json
+
+    own = outcomes(UPDOWN, [0.7, 0.65, 0.3, 0.6], fell=[False, False, True, False])
+    conv = outcomes(UP, [0.61, 0.2], invalid=[False, True]).take([1])
+    ev = claims.evidence({"own": (["run0 c1", "run0 c2"], own), "no_feedback": (["run0 c2"], conv)})
+    assert json.loads(json.dumps(ev)) == ev
+    first, second = ev["own"]
+    assert first == {
+        "label": "run0 c1",
+        "terrains": ["up", "down"],
+        "forward_m": [0.7, 0.65],
+        "lateral_m": [0.0, 0.0],
+        "fell": [False, False],
+        "invalid": False,
+        "complete": True,
+    }
+    assert second["fell"] == [True, False] and not second["complete"]
+    assert ev["no_feedback"] == [
+        {
+            "label": "run0 c2",
+            "terrains": ["up"],
+            "forward_m": [0.2],
+            "lateral_m": [0.0],
+            "fell": [False],
+            "invalid": True,
+            "complete": False,
+        }
+    ]
+    with pytest.raises(ValueError, match="test 'own': 2 outcomes for 1 labels"):
+        claims.evidence({"own": (["run0 c1"], own)})
+
+
 def test_claim_1_needs_the_best_up_and_far_beyond_the_best_seed() -> None:
     seeds = outcomes(FLAT, [0.4, 0.6])
     labels, seed_labels = ["run0 c1", "run1 c1"], ["seed0", "seed1"]

@@ -72,6 +72,16 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
         why = "provisional (population 8, the paper's 500; 3 of the paper's 100 generations)"
         assert c["verdict"].startswith(why)
         assert f"| {c['number']} | {c['claim']} |" in md
+    # the rows those claims count: each best and seed in MJX and in MuJoCo C, in the table too
+    ev = found["evidence"]
+    assert set(ev["mjx"]) == set(ev["mujoco_c_accurate"]) == {"own", "seeds"}
+    for engine in ev.values():
+        # every best of the report's "Best individuals", in its order
+        best = [line[2:].split("**")[0] for line in md.split("\n") if line.startswith("**run")]
+        assert len(best) >= 2 and [e["label"] for e in engine["own"]] == best
+        assert all(len(e["forward_m"]) == 1 and e["terrains"] == ["flat"] for e in engine["own"])
+    seed = ev["mujoco_c_accurate"]["seeds"][0]
+    assert f"| seeds | {seed['label']} | flat |" in md
     # videos cost ~30 s of software rendering here: tests/test_video.py renders a few frames
     assert "Skipped (video=false)." in md.split("## Video")[1]
 

@@ -51,6 +51,17 @@ class Outcomes:
         done = stages_complete(self.scenario, self.forward, self.fell, self.invalid)
         return done.all(axis=-1)
 
+    def take(self, rows: Sequence[int]) -> Outcomes:
+        """These outcomes of the individuals ``rows`` only."""
+        r = list(rows)
+        return dataclasses.replace(
+            self,
+            forward=self.forward[r],
+            lateral=self.lateral[r],
+            fell=self.fell[r],
+            invalid=self.invalid[r],
+        )
+
     @property
     def fitness(self) -> np.ndarray:
         """f[N]: eq. 8 with the scenario's c_fall and c_nan."""
@@ -313,6 +324,33 @@ def full_sine(controllers: Sequence[int], full: Outcomes) -> Claim:
 TESTS = ("own", "seeds", "converse", "lower", "no_feedback", "full_sine")
 """The replays :func:`claims_of` reads: the bests on the run's scenario, the seeds on it, the
 bests on the converse and lower slopes, the bests with their sensors zeroed, on the full sine."""
+
+
+def evidence(
+    tests: Mapping[str, tuple[Sequence[str], Outcomes]],
+) -> dict[str, list[dict[str, Any]]]:
+    """What each individual did in each test the claims read, the rows the claims' counts are
+    made of, JSON-ready. tests: name -> (labels, their Outcomes, rows in labels order); returns
+    name -> one dict per individual: label, terrains, forward_m and lateral_m f[S], fell
+    bool[S], invalid (v_nan), complete (every stage)."""
+    out = {}
+    for name, (labels, o) in tests.items():
+        if len(labels) != len(o.invalid):
+            raise ValueError(f"test {name!r}: {len(o.invalid)} outcomes for {len(labels)} labels")
+        done = o.complete
+        out[name] = [
+            {
+                "label": lab,
+                "terrains": list(o.scenario.terrains),
+                "forward_m": [round(float(x), 4) for x in o.forward[i]],
+                "lateral_m": [round(float(x), 4) for x in o.lateral[i]],
+                "fell": [bool(x) for x in o.fell[i]],
+                "invalid": bool(o.invalid[i]),
+                "complete": bool(done[i]),
+            }
+            for i, lab in enumerate(labels)
+        ]
+    return out
 
 
 def experiment_kind(scenario: Scenario) -> str | None:
