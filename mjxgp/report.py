@@ -613,6 +613,28 @@ def _evidence_table(ev_mjx: Mapping[str, list], ev_c: Mapping[str, list] | None)
     return rows
 
 
+def _write_claims(
+    path: Path,
+    run: Run,
+    replay_s: float | None,
+    provisional: str | None,
+    record: list[dict[str, Any]],
+    evidence: dict[str, Any],
+) -> None:
+    """claims.json: the run, why its claims are provisional (or None), the claims, their rows."""
+    cfg = run.cfg
+    head = {"exp": cfg.exp, "generation": run.generation, "generations": cfg.generations}
+    body = {
+        **head,
+        "population": cfg.population,
+        "replay_s": replay_s,
+        "provisional": provisional,
+        "claims": record,
+        "evidence": evidence,
+    }
+    fsio.atomic_write_text(path, json.dumps(body, indent=1) + "\n")
+
+
 def claims_section(
     run: Run,
     rr: RunReplay,
@@ -658,23 +680,8 @@ def claims_section(
                 "mujoco_c_accurate": None if c is None else {"ours": c.ours, "holds": c.holds},
             }
         )
-    fsio.atomic_write_text(
-        out / "claims.json",
-        json.dumps(
-            {
-                "exp": cfg.exp,
-                "generation": run.generation,
-                "generations": cfg.generations,
-                "population": cfg.population,
-                "replay_s": replay_s,
-                "provisional": why,
-                "claims": record,
-                "evidence": {"mjx": ev_mjx, "mujoco_c_accurate": ev_c},
-            },
-            indent=1,
-        )
-        + "\n",
-    )
+    evidence = {"mjx": ev_mjx, "mujoco_c_accurate": ev_c}
+    _write_claims(out / "claims.json", run, replay_s, why, record, evidence)
     if not record:
         return ["## The paper's claims", "", "This run's scenario tests none of them.", ""]
     rules = [f"- {m.number}: holds when {m.rule}." for m in by_mjx]
