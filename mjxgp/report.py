@@ -623,9 +623,10 @@ def _write_claims(
 ) -> None:
     """claims.json: the run, why its claims are provisional (or None), the claims, their rows."""
     cfg = run.cfg
-    head = {"exp": cfg.exp, "generation": run.generation, "generations": cfg.generations}
     body = {
-        **head,
+        "exp": cfg.exp,
+        "generation": run.generation,
+        "generations": cfg.generations,
         "population": cfg.population,
         "replay_s": replay_s,
         "provisional": provisional,
