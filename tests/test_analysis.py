@@ -16,6 +16,7 @@ import pytest
 
 from mjxgp import gp, runfolder
 from mjxgp.analysis import checks, figures, replay, runs
+from mjxgp.config import TrainConfig
 from mjxgp.sim.gait import seed_texts
 
 
@@ -111,6 +112,18 @@ def test_disabled_feedback_changes_only_sensing_controllers(smoke_run) -> None:
     np.testing.assert_allclose(rp.forward[3], ref.forward, atol=2e-3)
     np.testing.assert_allclose(rp.lateral[3], ref.lateral, atol=2e-3)
     assert abs(rp.forward[3, 0] - rp.forward[2, 0]) > abs(rp.forward[3, 0] - ref.forward[0])
+
+
+def test_the_fittest_is_ranked_by_stored_fitness_then_replayed() -> None:
+    """A report checks the individual the run offers as its best, not the one another device's
+    round-off favours; a solution with no stored fitness is ranked by its replay."""
+    sol = runs.seed_solutions(TrainConfig(), 3)
+    stored = [dataclasses.replace(s, fitness=f) for s, f in zip(sol, (0.2, 1.0, 0.5), strict=True)]
+    replayed = np.array([0.9, 0.1, 0.3])
+    assert replay.fittest(range(3), stored, replayed) == 1
+    assert replay.fittest([0, 2], stored, replayed) == 2
+    unstored = [dataclasses.replace(s, fitness=float("nan")) for s in stored]
+    assert replay.fittest(range(3), unstored, replayed) == 0
 
 
 def test_improvement_over_seed_matches_paper_numbers() -> None:

@@ -239,7 +239,7 @@ class RunReplay:
         None without controller 2.
     layout_known: whether the replay used the training's batch layout (so the best
         individuals' replays repeat their stored fitness).
-    top: index of the fittest best individual (by its replayed fitness).
+    top: index of the fittest best individual (:func:`fittest`).
     """
 
     solutions: tuple[Solution, ...]
@@ -250,9 +250,21 @@ class RunReplay:
     top: int
 
     def best(self, controller: int) -> int | None:
-        """Index of the fittest best individual of ``controller`` (replayed fitness), or None."""
+        """Index of the fittest best individual of ``controller`` (:func:`fittest`), or None."""
         idx = [i for i in range(self.n_best) if self.solutions[i].controller == controller]
-        return max(idx, key=lambda i: self.replay.fitness[i]) if idx else None
+        return fittest(idx, self.solutions, self.replay.fitness) if idx else None
+
+
+def fittest(idx: Sequence[int], solutions: Sequence[Solution], replayed: np.ndarray) -> int:
+    """The fittest of solutions ``idx`` by stored fitness, the run's own ranking (off the
+    training's device a replay ranks by that device's round-off, and a report must check the
+    individual the run offers), by replayed fitness f[N] where none is stored."""
+
+    def score(i: int) -> float:
+        stored = solutions[i].fitness
+        return stored if np.isfinite(stored) else replayed[i]
+
+    return max(idx, key=score)
 
 
 def replay_run(
@@ -278,7 +290,7 @@ def replay_run(
     )
     normal = take(both, range(len(everyone)))
     no_fb = expand(take(both, range(len(everyone), len(flags))), c2, len(best)) if c2 else None
-    top = max(range(len(best)), key=lambda i: normal.fitness[i])
+    top = fittest(range(len(best)), everyone, normal.fitness)
     return RunReplay(tuple(everyone), len(best), normal, no_fb, layout is not None, top)
 
 
