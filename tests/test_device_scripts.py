@@ -4,6 +4,7 @@ training queue's budget gate runs without training anything."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 from pathlib import Path
 
@@ -52,7 +53,8 @@ def test_a_queue_starts_no_run_without_the_time_for_one(tmp_path: Path) -> None:
         text=True,
     )
     assert r.returncode == 75, r.stdout + r.stderr
-    assert "=== first: not started (30s left)" in r.stdout
+    left = re.search(r"=== first: not started \((\d+)s left\)", r.stdout)
+    assert left and int(left[1]) <= 30, r.stdout  # 29 on a loaded box: the setup took a second
     assert "second" not in r.stdout
     assert not (tmp_path / "runs" / "first").exists()
 
