@@ -20,13 +20,14 @@ format:
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
-# two pytest workers, each taking whole test files (--dist loadfile) so that a file's shared
-# compiled evaluators stay in one process; a second core is kept busy while one compiles
-# (clean clones on the 2-core development box: 421 s against 602 s, BENCHMARKS.md)
+# two pytest workers, each taking whole test files (--dist loadgroup, the groups set in
+# tests/conftest.py) so that a file's shared compiled evaluators stay in one process; a second
+# core is kept busy while one compiles (clean clones on the 2-core development box: 421 s
+# against 602 s, BENCHMARKS.md)
 TEST_WORKERS ?= 2
 
 test: lint
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 smoke:
 	$(BIN)/python -m mjxgp.train exp=smoke

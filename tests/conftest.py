@@ -24,6 +24,30 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 
+# `make test` runs `--dist loadgroup`: each file is one group, so its module fixtures stay in
+# one worker, and files that compile the same programs share a group. Two workers compiling
+# one program side by side both miss the cache (the smoke run's 32-world replay, compiled by
+# test_analysis and test_bench at once: 80 s each, 2026-12-22); in one worker the second finds
+# the first's compile, and the session's smoke run is made once.
+SAME_WORKER = {
+    name: "smoke_run"
+    for name in (
+        "test_analysis.py",
+        "test_bench.py",
+        "test_export.py",
+        "test_notebook.py",
+        "test_report.py",
+    )
+}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            group = SAME_WORKER.get(item.path.name, item.path.name)
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory) -> Path:
     """A finished `python -m mjxgp.train exp=smoke` run folder (made in-process, once)."""
