@@ -203,6 +203,10 @@ def test_a_run_tests_the_claims_of_its_scenario() -> None:
         "full_sine": outcomes(FULL, [1.2]),
     }
     assert [c.number for c in claims.claims_of(["run0 c2"], [2], ud)] == [5, 6]
+    # a scenario of none of the paper's experiments needs no test, and MuJoCo C runs none
+    assert claims.needed_tests(FULL, [1, 2]) == ()
+    assert claims.claims_of(["run0 c1"], [1], {}) == []
+    assert claims.claims_of(["run0 c1"], [1], {"own": outcomes(FULL, [1.2])}) == []
 
 
 def test_a_claim_counts_only_in_mujoco_c_and_in_a_finished_full_size_run() -> None:

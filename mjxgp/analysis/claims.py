@@ -385,7 +385,9 @@ def claims_of(
     """The claims a run tests, judged on ``tests`` (:data:`TESTS` -> Outcomes, rows in
     ``labels`` order; "seeds" in ``seed_labels`` order). A flat run tests 1 (and 2 with both
     controllers), a single-slope run 3, an up-and-down run 4 (both controllers), 5 and 6."""
-    own = tests["own"]
+    own = tests.get("own")
+    if own is None:  # needed_tests is empty: the scenario tests no claim, so nothing was run
+        return []
     kind = experiment_kind(own.scenario)
     both = {1, 2} <= set(controllers)
     if kind == "flat":
