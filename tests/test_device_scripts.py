@@ -158,3 +158,42 @@ def test_the_carry_size_counts_tracked_files_and_carried_paths(tmp_path: Path) -
     assert "(61.0 MiB left)" in r.stdout  # 64 - 2 tracked - 1 carried (and .gitignore's bytes)
     r = size("big")
     assert r.returncode == 1 and "would be refused" in r.stdout
+
+
+def test_slimmed_wheels_lose_only_the_unimported_parts_and_their_record_lines(
+    tmp_path: Path,
+) -> None:
+    """slim_wheels.py: a wheel loses mujoco/experimental/ and mujoco/mjx/test_data/, from its
+    files and its RECORD alike; every other file is kept byte for byte, and a second run changes
+    nothing."""
+    import importlib.util
+    import zipfile
+
+    spec = importlib.util.spec_from_file_location(
+        "slim_wheels", SCRIPTS[0].parent / "slim_wheels.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    files = {
+        "mujoco/__init__.py": b"import mujoco._structs\n",
+        "mujoco/mjx/_src/io.py": b"x = 1\n",
+        "mujoco/experimental/studio/web/app.js": b"w" * 5000,
+        "mujoco/mjx/test_data/humanoid.xml": b"<mujoco/>" * 500,
+    }
+    record = "".join(f"{name},sha256=abc,{len(data)}\n" for name, data in files.items())
+    record += "mujoco-9.dist-info/RECORD,,\n"
+    wheel = tmp_path / "mujoco-9-py3-none-any.whl"
+    with zipfile.ZipFile(wheel, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+        z.writestr("mujoco-9.dist-info/RECORD", record)
+    before, after = mod.slim(wheel)
+    assert after < before
+    with zipfile.ZipFile(wheel) as z:
+        kept = {name: z.read(name) for name in z.namelist()}
+    rows = kept.pop("mujoco-9.dist-info/RECORD").decode().splitlines()
+    assert kept == {k: files[k] for k in ("mujoco/__init__.py", "mujoco/mjx/_src/io.py")}
+    assert [row.split(",")[0] for row in rows] == [*kept, "mujoco-9.dist-info/RECORD"]
+    assert mod.slim(wheel) == (after, after)
+    with pytest.raises(SystemExit, match="no mujoco wheels"):
+        mod.main(str(tmp_path / "empty"))
