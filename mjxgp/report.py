@@ -359,17 +359,39 @@ def seed_comparison_section(run: Run, rr: RunReplay) -> list[str]:
     ]
 
 
-def mjx_plausibility_rows(run: Run, rr: RunReplay) -> list[str]:
-    """Plausibility rows of the best of each controller in the MJX replay."""
+def mjx_plausibility_rows(rr: RunReplay) -> list[str]:
+    """Plausibility rows of every run's best of each controller in the MJX replay (the bests
+    the claims count, not only each controller's best)."""
     rows = []
-    for c in run.cfg.controllers:
-        i = rr.best(c)
-        if i is not None:
-            fig = rr.replay.plausibility
-            rows += plausibility.solution_rows(
-                rr.solutions[i].label, rr.replay.scenario.terrains, "MJX", fig, i
-            )
+    for i in range(rr.n_best):
+        rows += plausibility.solution_rows(
+            rr.solutions[i].label, rr.replay.scenario.terrains, "MJX", rr.replay.plausibility, i
+        )
     return rows
+
+
+def accurate_for_every_best(
+    run: Run, rr: RunReplay, accurate: Sequence[tuple[Solution, replay.Reference]], say: Say
+) -> tuple[list[str], list[tuple[Solution, replay.Reference]]]:
+    """Every run's best not yet in ``accurate`` replayed in MuJoCo C at the accurate settings,
+    on the report's stages: the replays the claims' "own" test reads (it reuses them), so
+    each counted best also gets its plausibility rows there. Returns (those rows, ``accurate``
+    extended by the new replays)."""
+    done = {s.label for s, _ in accurate}
+    acc = accurate_for(run.cfg.sim)
+    terrains = rr.replay.scenario.terrains
+    rows: list[str] = []
+    every = list(accurate)
+    for s in rr.solutions[: rr.n_best]:
+        if s.label in done:
+            continue
+        say(f"replaying {s.label} in MuJoCo C (accurate)")
+        ref = replay.replay_reference(s.programs, rr.replay.scenario, acc, run.cfg.gp)
+        rows += plausibility.solution_rows(
+            s.label, terrains, "MuJoCo C accurate", ref.plausibility, None
+        )
+        every.append((s, ref))
+    return rows, every
 
 
 def reference_section(
@@ -437,7 +459,8 @@ def reference_section(
 
 
 def plausibility_section(rows: Sequence[str]) -> list[str]:
-    """Could a DARwIn-OP walk the best solutions? One row per (solution, stage, engine)."""
+    """Could a DARwIn-OP walk the best solutions? One row per (solution, stage, engine),
+    grouped by solution."""
     return [
         "## Plausibility",
         "",
@@ -453,10 +476,12 @@ def plausibility_section(rows: Sequence[str]) -> list[str]:
         "the lowest point above the ground of any body part but the feet (only the soles "
         "collide with the ground in the model, so negative = a knee, a hand or the torso in "
         "the ground). The last column names what no real robot could do: legs crossed or "
-        "touching, a body part in the ground.",
+        "touching, a body part in the ground. Every run's best of each controller (those the "
+        "claims count) in MJX and in MuJoCo C at the accurate settings; each controller's best "
+        "also in MuJoCo C at the run's settings.",
         "",
         *plausibility.table_head(["solution", "stage", "engine"]),
-        *rows,
+        *sorted(rows, key=lambda r: r.split("|")[1]),  # stable: by solution, engines in order
         "",
     ]
 
@@ -747,17 +772,19 @@ def build_report(
     slope_md, slope_replays = slope_tests_section(run, replay_s, say)
     md += slope_md
     md += seed_comparison_section(run, rr)
-    plaus = mjx_plausibility_rows(run, rr)
-    accurate: list[tuple[Solution, replay.Reference]] = []
+    plaus = mjx_plausibility_rows(rr)
+    accurate: list[tuple[Solution, replay.Reference]] = []  # each controller's best
+    every_best = accurate  # and every run's, for the claims
     if reference:
         ref_md, ref_rows, accurate = reference_section(run, rr, out, say)
         md += ref_md
-        plaus += ref_rows
+        more_rows, every_best = accurate_for_every_best(run, rr, accurate, say)
+        plaus += ref_rows + more_rows
     else:
         md += ["## MJX vs MuJoCo C", "", "Skipped (reference=false).", ""]
     md += plausibility_section(plaus)
     mjx_tests = {"no_feedback": rr.no_feedback, "full_sine": full, **slope_replays}
-    md += claims_section(run, rr, mjx_tests, replay_s, accurate if reference else None, out, say)
+    md += claims_section(run, rr, mjx_tests, replay_s, every_best if reference else None, out, say)
     md += ["## Video", ""]
     if video:
         best = [i for i in map(rr.best, cfg.controllers) if i is not None]

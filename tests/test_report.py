@@ -173,3 +173,35 @@ def test_a_robust_run_s_replay_is_not_called_a_repeat_of_its_stored_fitness() ->
     robust = section(RobustConfig(enabled=True, k=4))
     assert "by design" in robust and "k = 4 perturbed worlds" in robust and "(mean)" in robust
     assert "3.00e-01" in robust and "Largest |replayed" not in robust
+
+
+def test_every_runs_best_gets_its_accurate_replay_once(monkeypatch) -> None:
+    """The bests that no controller-best replay covered are replayed in MuJoCo C at the
+    accurate settings, once each, and get plausibility rows; the claims then reuse them all.
+    In MJX every best gets its rows."""
+    from mjxgp.config import TrainConfig
+
+    fig = {name: np.array([0.07]) for name in report.plausibility.FIGURES}
+    calls = []
+
+    def fake_reference(programs, scenario, sim, gp_cfg, **kw):
+        calls.append((programs, sim.timestep))
+        return SimpleNamespace(plausibility=fig)
+
+    monkeypatch.setattr(report.replay, "replay_reference", fake_reference)
+    labels = ("run0 c1", "run1 c1", "run0 c2", "seed0")
+    sols = [SimpleNamespace(label=x, programs=x) for x in labels]
+    mjx_fig = {name: np.full((4, 1), 0.07) for name in report.plausibility.FIGURES}
+    rp = SimpleNamespace(scenario=SimpleNamespace(terrains=("flat",)), plausibility=mjx_fig)
+    rr = SimpleNamespace(solutions=sols, n_best=3, replay=rp)
+    run = SimpleNamespace(cfg=TrainConfig())
+    known = [(sols[0], SimpleNamespace(plausibility=fig))]
+    rows, every = report.accurate_for_every_best(run, rr, known, lambda m: None)
+    assert [p for p, _ in calls] == ["run1 c1", "run0 c2"]  # the seed is no best
+    assert calls[0][1] == report.accurate_for(run.cfg.sim).timestep
+    assert [s.label for s, _ in every] == ["run0 c1", "run1 c1", "run0 c2"]
+    assert [r.split("|")[1:4] for r in rows] == [
+        [" run1 c1 ", " flat ", " MuJoCo C accurate "],
+        [" run0 c2 ", " flat ", " MuJoCo C accurate "],
+    ]
+    assert [r.split("|")[1].strip() for r in report.mjx_plausibility_rows(rr)] == list(labels[:3])
