@@ -619,6 +619,8 @@ def _evidence_table(ev_mjx: Mapping[str, list], ev_c: Mapping[str, list] | None)
 
     def stages(e: Mapping[str, Any]) -> str:
         cells = map(checks.cell, e["forward_m"], e["lateral_m"], e["fell"])
+        marks = e.get("impossible") or [False] * len(e["fell"])
+        cells = [c + ("*" if bad else "") for c, bad in zip(cells, marks, strict=True)]
         return "; ".join(cells) + (" (v_nan)" if e["invalid"] else "")
 
     rows = [
@@ -716,14 +718,16 @@ def claims_section(
         "",
         "The claims of the README's table that this run tests, each run's best of each "
         "controller one row of the paper's counts. A claim is reproduced only if it holds in "
-        "MuJoCo C at the accurate settings, in a finished full-size run. Also in `claims.json`.",
+        "MuJoCo C at the accurate settings, in a finished full-size run. A stage walked with "
+        "the legs crossed or touching, or a body part in the ground (the plausibility section's "
+        "last column), completes nothing. Also in `claims.json`.",
         "",
         *rows,
         "",
         *rules,
         "",
         "What each individual did in each test the claims read (forward / lateral per stage, or "
-        "fall; complete: the rule above):",
+        "fall, and * where no real robot could walk it; complete: the rules above):",
         "",
         *_evidence_table(ev_mjx, ev_c),
         "",

@@ -52,6 +52,7 @@ def test_the_evidence_lists_each_individual_s_outcome_in_each_test() -> None:
         "lateral_m": [0.0, 0.0],
         "fell": [False, False],
         "invalid": False,
+        "impossible": None,
         "complete": True,
     }
     assert second["fell"] == [True, False] and not second["complete"]
@@ -63,11 +64,76 @@ def test_the_evidence_lists_each_individual_s_outcome_in_each_test() -> None:
             "lateral_m": [0.0],
             "fell": [False],
             "invalid": True,
+            "impossible": None,
             "complete": False,
         }
     ]
     with pytest.raises(ValueError, match="test 'own': 2 outcomes for 1 labels"):
         claims.evidence({"own": (["run0 c1"], own)})
+
+
+def test_a_stage_no_real_robot_could_walk_completes_nothing() -> None:
+    """Legs crossed or touching, or a body part in the ground, in any stage: the individual
+    completes nothing, whatever its distance; the figures come from the replays' plausibility
+    (MJX: f[N, S]; MuJoCo C: f[S] per individual), and the evidence names such stages."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from mjxgp.analysis import plausibility
+
+    def figs(sep, contact, clearance):
+        base = {name: np.zeros(np.shape(sep)) for name in plausibility.FIGURES}
+        base.update(
+            min_foot_separation_m=np.asarray(sep, float),
+            leg_contact_share=np.asarray(contact, float),
+            min_body_clearance_m=np.asarray(clearance, float),
+        )
+        return base
+
+    # four bests past both stages' ends: plausible; feet crossed in the down stage; legs
+    # touching in the up stage; a knee in the ground in the down stage
+    mjx = SimpleNamespace(
+        scenario=UPDOWN,
+        forward=np.full((4, 2), 0.7),
+        lateral=np.zeros((4, 2)),
+        fell=np.zeros((4, 2), bool),
+        invalid=np.zeros(4, bool),
+        plausibility=figs(
+            [[0.07, 0.07], [0.07, -0.01], [0.07, 0.07], [0.07, 0.07]],
+            [[0, 0], [0, 0], [0.1, 0], [0, 0]],
+            [[0.02, 0.02], [0.02, 0.02], [0.02, 0.02], [0.02, -0.003]],
+        ),
+    )
+    o = claims.outcomes_of(mjx)
+    assert o.impossible.tolist() == [[False, False], [False, True], [True, False], [False, True]]
+    assert o.complete.tolist() == [True, False, False, False]
+    assert o.take([1, 0]).complete.tolist() == [False, True]
+    assert claims.outcomes_of(mjx, [0, 1]).impossible.shape == (2, 2)
+    # claim 4: controller 1 falls climbing, both controller-2 bests pass both stages' ends,
+    # but one with its feet crossed on the way down
+    four = outcomes(UPDOWN, [0.1, 0.0, 0.7, 0.7, 0.7, 0.7], fell=[True, False] + [False] * 4)
+    crossed = np.array([[False, False], [False, False], [False, True]])
+    assert claims.climbing_needs_feedback([1, 2, 2], four).holds is True
+    c4 = claims.climbing_needs_feedback([1, 2, 2], replace(four, impossible=crossed))
+    assert c4.holds is False and "completes both stages in 1 of 2" in c4.ours
+    refs = [
+        SimpleNamespace(
+            forward=row,
+            lateral=np.zeros(2),
+            fell=np.zeros(2, bool),
+            invalid=False,
+            plausibility=figs(sep, [0, 0], [0.02, 0.02]),
+        )
+        for row, sep in (([0.7, 0.7], [0.07, 0.07]), ([0.7, 0.7], [-0.02, 0.07]))
+    ]
+    in_c = claims.outcomes_of_references(UPDOWN, refs)
+    assert in_c.impossible.tolist() == [[False, False], [True, False]]
+    assert in_c.complete.tolist() == [True, False]
+    ev = claims.evidence({"own": (["run0 c2", "run1 c2"], in_c)})["own"]
+    assert [e["impossible"] for e in ev] == [[False, False], [True, False]]
+    assert [e["complete"] for e in ev] == [True, False]
+    # without figures (hand-made outcomes) nothing is ruled out
+    assert outcomes(UPDOWN, [0.7, 0.7]).complete.tolist() == [True]
 
 
 def test_claim_1_needs_the_best_up_and_far_beyond_the_best_seed() -> None:

@@ -205,3 +205,19 @@ def test_every_runs_best_gets_its_accurate_replay_once(monkeypatch) -> None:
         [" run0 c2 ", " flat ", " MuJoCo C accurate "],
     ]
     assert [r.split("|")[1].strip() for r in report.mjx_plausibility_rows(rr)] == list(labels[:3])
+
+
+def test_the_evidence_table_marks_a_stage_no_robot_could_walk() -> None:
+    e = {
+        "label": "run0 c2",
+        "terrains": ["up", "down"],
+        "forward_m": [0.7, 0.7],
+        "lateral_m": [0.01, 0.0],
+        "fell": [False, False],
+        "invalid": False,
+        "complete": False,
+    }
+    crossed = {**e, "impossible": [False, True]}
+    rows = report._evidence_table({"own": [e]}, {"own": [crossed]})
+    mjx_cell, c_cell = rows[2].split("|")[4], rows[2].split("|")[6]
+    assert "*" not in mjx_cell and c_cell.count("*") == 1 and c_cell.strip().endswith("*")

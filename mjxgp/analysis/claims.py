@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from mjxgp.analysis import plausibility
 from mjxgp.analysis.checks import stages_complete
 from mjxgp.sim import Scenario
 from mjxgp.sim.fitness import fitness
@@ -37,18 +38,25 @@ paper: 2 of 3)."""
 @dataclasses.dataclass(frozen=True)
 class Outcomes:
     """One test's results for N individuals on ``scenario``: forward, lateral f[N, S] (m),
-    fell bool[N, S], invalid bool[N] (v_nan)."""
+    fell bool[N, S], invalid bool[N] (v_nan), impossible bool[N, S] (what no real robot could
+    do: legs crossed or touching, a body part in the ground; :func:`impossible_of`), None
+    where not measured."""
 
     scenario: Scenario
     forward: np.ndarray
     lateral: np.ndarray
     fell: np.ndarray
     invalid: np.ndarray
+    impossible: np.ndarray | None = None
 
     @property
     def complete(self) -> np.ndarray:
-        """bool[N]: every stage complete (:data:`mjxgp.analysis.checks.COMPLETE_RULE`)."""
+        """bool[N]: every stage complete (:data:`mjxgp.analysis.checks.COMPLETE_RULE`), and
+        walked as a DARwIn-OP could: a stage with legs through each other or a body part in
+        the ground completes nothing."""
         done = stages_complete(self.scenario, self.forward, self.fell, self.invalid)
+        if self.impossible is not None:
+            done = done & ~self.impossible
         return done.all(axis=-1)
 
     def take(self, rows: Sequence[int]) -> Outcomes:
@@ -60,6 +68,7 @@ class Outcomes:
             lateral=self.lateral[r],
             fell=self.fell[r],
             invalid=self.invalid[r],
+            impossible=None if self.impossible is None else self.impossible[r],
         )
 
     @property
@@ -71,27 +80,42 @@ class Outcomes:
         )
 
 
+def impossible_of(fig: Mapping[str, Any] | None) -> np.ndarray | None:
+    """bool[...]: legs crossed or touching, or a body part in the ground, from plausibility
+    figures (:data:`mjxgp.analysis.plausibility.FIGURES`, each f[...]); None for None."""
+    if fig is None:
+        return None
+    return np.asarray(plausibility.crossed(fig) | plausibility.in_ground(fig), bool)
+
+
 def outcomes_of(replay: Any, rows: Sequence[int] | None = None) -> Outcomes:
     """The :class:`Outcomes` of an MJX :class:`~mjxgp.analysis.replay.Replay` (``rows`` of it)."""
     sel = slice(None) if rows is None else list(rows)
+    impossible = impossible_of(getattr(replay, "plausibility", None))
     return Outcomes(
         replay.scenario,
         np.asarray(replay.forward)[sel],
         np.asarray(replay.lateral)[sel],
         np.asarray(replay.fell, bool)[sel],
         np.asarray(replay.invalid, bool)[sel],
+        None if impossible is None else impossible[sel],
     )
 
 
 def outcomes_of_references(scenario: Scenario, refs: Sequence[Any]) -> Outcomes:
     """The :class:`Outcomes` of MuJoCo C replays (:class:`~mjxgp.analysis.replay.Reference`,
-    one per individual, each with f[S] forward, lateral, bool[S] fell and a bool invalid)."""
+    one per individual, each with f[S] forward, lateral, bool[S] fell, a bool invalid and its
+    plausibility figures, each f[S])."""
+    shape = (len(refs), scenario.n_stages)
+    figs = [getattr(r, "plausibility", None) for r in refs]
+    known = all(f is not None for f in figs)
     return Outcomes(
         scenario,
-        np.array([r.forward for r in refs], float).reshape(len(refs), scenario.n_stages),
-        np.array([r.lateral for r in refs], float).reshape(len(refs), scenario.n_stages),
-        np.array([r.fell for r in refs], bool).reshape(len(refs), scenario.n_stages),
+        np.array([r.forward for r in refs], float).reshape(shape),
+        np.array([r.lateral for r in refs], float).reshape(shape),
+        np.array([r.fell for r in refs], bool).reshape(shape),
         np.array([r.invalid for r in refs], bool),
+        np.array([impossible_of(f) for f in figs], bool).reshape(shape) if known else None,
     )
 
 
@@ -332,7 +356,8 @@ def evidence(
     """What each individual did in each test the claims read, the rows the claims' counts are
     made of, JSON-ready. tests: name -> (labels, their Outcomes, rows in labels order); returns
     name -> one dict per individual: label, terrains, forward_m and lateral_m f[S], fell
-    bool[S], invalid (v_nan), complete (every stage)."""
+    bool[S], invalid (v_nan), impossible bool[S] or None (not measured), complete (every
+    stage, each walked as a real robot could)."""
     out = {}
     for name, (labels, o) in tests.items():
         if len(labels) != len(o.invalid):
@@ -346,6 +371,7 @@ def evidence(
                 "lateral_m": [round(float(x), 4) for x in o.lateral[i]],
                 "fell": [bool(x) for x in o.fell[i]],
                 "invalid": bool(o.invalid[i]),
+                "impossible": None if o.impossible is None else [bool(x) for x in o.impossible[i]],
                 "complete": bool(done[i]),
             }
             for i, lab in enumerate(labels)
