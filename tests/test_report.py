@@ -46,12 +46,20 @@ def test_report_writes_every_figure_and_table(report_dir: Path) -> None:
         "## Video",
     ):
         assert heading in md
-    # the best of each controller, in MJX and in MuJoCo C at the run's and at the accurate
-    # settings, with a foot separation figure
+    # the plausibility figures, a foot separation among them
     plaus = md.split("## Plausibility")[1].split("## Video")[0]
     rows = [r for r in plaus.splitlines() if r.startswith("| run")]
     engines = [r.split("|")[3].strip() for r in rows]
-    assert sorted(engines) == ["MJX"] * 2 + ["MuJoCo C"] * 2 + ["MuJoCo C accurate"] * 2
+    # the smoke run's 2 runs x 2 controllers: each of the four bests in MJX and in MuJoCo C at
+    # the accurate settings (the claims count them all), each controller's best also at the
+    # run's settings; grouped by solution
+    assert sorted(engines) == ["MJX"] * 4 + ["MuJoCo C"] * 2 + ["MuJoCo C accurate"] * 4
+    labels = [r.split("|")[1].strip() for r in rows]
+    assert sorted(set(labels)) == ["run0 c1", "run0 c2", "run1 c1", "run1 c2"]
+    assert labels == sorted(labels, key=labels.index)  # each solution's rows together
+    for lab in set(labels):
+        mine = [e for e, x in zip(engines, labels, strict=True) if x == lab]
+        assert mine[0] == "MJX" and "MuJoCo C accurate" in mine, (lab, mine)
     versus = md.split("## MJX vs MuJoCo C")[1].split("## Plausibility")[0]
     assert (
         "1 ms step" in versus
