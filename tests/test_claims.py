@@ -3,6 +3,8 @@ testable where it should be."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -149,6 +151,11 @@ def test_claim_1_needs_the_best_up_and_far_beyond_the_best_seed() -> None:
         labels, outcomes(FLAT, [1.8, 1.0], fell=[True, False]), seed_labels, seeds
     )
     assert fell.holds is False and "run1 c1" in fell.ours
+    # far and up, but with its legs through each other: no real robot walks it
+    far = outcomes(FLAT, [1.5, 0.9])
+    legs = dataclasses.replace(far, impossible=np.array([[True], [False]]))
+    crossed = claims.beyond_seed(labels, legs, seed_labels, seeds)
+    assert crossed.holds is False and "run0 c1 1.50 m (falls, v_nan or impossible)" in crossed.ours
 
 
 def metrics(c1: list[float], c2: list[float], runs: int = 2) -> list[dict]:

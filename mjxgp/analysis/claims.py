@@ -144,16 +144,19 @@ def beyond_seed(
 ) -> Claim:
     """Claim 1 (flat ground): the fittest best against the fittest seed, forward distance."""
     rule = (
-        f"the fittest best stays up (no fall, no v_nan) and goes at least {FAR_BEYOND:g} times "
-        "as far forward as the fittest seed"
+        f"the fittest best stays up (no fall, no v_nan) as a real robot could (legs never "
+        f"crossed or touching, no body part in the ground) and goes at least {FAR_BEYOND:g} "
+        "times as far forward as the fittest seed"
     )
     b, s = int(np.argmax(best.fitness)), int(np.argmax(seeds.fitness))
     fb, fs = float(best.forward[b, 0]), float(seeds.forward[s, 0])
-    up = not bool(best.fell[b].any() or best.invalid[b])
+    cheats = best.impossible is not None and bool(best.impossible[b].any())
+    up = not bool(best.fell[b].any() or best.invalid[b] or cheats)
     beyond = int(np.sum(best.forward[:, 0] > fs))
     ratio = f"{fb / fs:.1f} times" if fs > 0 else "the seed does not go forward"
     ours = (
-        f"best {labels[b]} {fb:.2f} m ({'stays up' if up else 'falls or v_nan'}), best seed "
+        f"best {labels[b]} {fb:.2f} m ({'stays up' if up else 'falls, v_nan or impossible'}), "
+        f"best seed "
         f"{seed_labels[s]} {fs:.2f} m: {ratio}; {of(beyond, len(labels))} bests beyond it"
     )
     holds = up and fb > 0 and fb >= FAR_BEYOND * fs
