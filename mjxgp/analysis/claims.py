@@ -156,8 +156,8 @@ def beyond_seed(
     ratio = f"{fb / fs:.1f} times" if fs > 0 else "the seed does not go forward"
     ours = (
         f"best {labels[b]} {fb:.2f} m ({'stays up' if up else 'falls, v_nan or impossible'}), "
-        f"best seed "
-        f"{seed_labels[s]} {fs:.2f} m: {ratio}; {of(beyond, len(labels))} bests beyond it"
+        f"best seed {seed_labels[s]} {fs:.2f} m: {ratio}; {of(beyond, len(labels))} bests "
+        "beyond it"
     )
     holds = up and fb > 0 and fb >= FAR_BEYOND * fs
     return Claim(
