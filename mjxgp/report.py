@@ -619,7 +619,7 @@ def _evidence_table(ev_mjx: Mapping[str, list], ev_c: Mapping[str, list] | None)
 
     def stages(e: Mapping[str, Any]) -> str:
         cells = map(checks.cell, e["forward_m"], e["lateral_m"], e["fell"])
-        marks = e.get("impossible") or [False] * len(e["fell"])
+        marks = e["impossible"] or [False] * len(e["fell"])  # None: not measured
         cells = [c + ("*" if bad else "") for c, bad in zip(cells, marks, strict=True)]
         return "; ".join(cells) + (" (v_nan)" if e["invalid"] else "")
 

@@ -223,6 +223,7 @@ def test_the_evidence_table_marks_a_stage_no_robot_could_walk() -> None:
         "lateral_m": [0.01, 0.0],
         "fell": [False, False],
         "invalid": False,
+        "impossible": None,
         "complete": False,
     }
     crossed = {**e, "impossible": [False, True]}

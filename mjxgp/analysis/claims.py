@@ -39,8 +39,7 @@ paper: 2 of 3)."""
 class Outcomes:
     """One test's results for N individuals on ``scenario``: forward, lateral f[N, S] (m),
     fell bool[N, S], invalid bool[N] (v_nan), impossible bool[N, S] (what no real robot could
-    do: legs crossed or touching, a body part in the ground; :func:`impossible_of`), None
-    where not measured."""
+    do: :func:`mjxgp.analysis.plausibility.cannot_walk`), None where not measured."""
 
     scenario: Scenario
     forward: np.ndarray
@@ -80,25 +79,16 @@ class Outcomes:
         )
 
 
-def impossible_of(fig: Mapping[str, Any] | None) -> np.ndarray | None:
-    """bool[...]: legs crossed or touching, or a body part in the ground, from plausibility
-    figures (:data:`mjxgp.analysis.plausibility.FIGURES`, each f[...]); None for None."""
-    if fig is None:
-        return None
-    return np.asarray(plausibility.crossed(fig) | plausibility.in_ground(fig), bool)
-
-
 def outcomes_of(replay: Any, rows: Sequence[int] | None = None) -> Outcomes:
     """The :class:`Outcomes` of an MJX :class:`~mjxgp.analysis.replay.Replay` (``rows`` of it)."""
     sel = slice(None) if rows is None else list(rows)
-    impossible = impossible_of(getattr(replay, "plausibility", None))
     return Outcomes(
         replay.scenario,
         np.asarray(replay.forward)[sel],
         np.asarray(replay.lateral)[sel],
         np.asarray(replay.fell, bool)[sel],
         np.asarray(replay.invalid, bool)[sel],
-        None if impossible is None else impossible[sel],
+        plausibility.cannot_walk(replay.plausibility)[sel],
     )
 
 
@@ -107,15 +97,13 @@ def outcomes_of_references(scenario: Scenario, refs: Sequence[Any]) -> Outcomes:
     one per individual, each with f[S] forward, lateral, bool[S] fell, a bool invalid and its
     plausibility figures, each f[S])."""
     shape = (len(refs), scenario.n_stages)
-    figs = [getattr(r, "plausibility", None) for r in refs]
-    known = all(f is not None for f in figs)
     return Outcomes(
         scenario,
         np.array([r.forward for r in refs], float).reshape(shape),
         np.array([r.lateral for r in refs], float).reshape(shape),
         np.array([r.fell for r in refs], bool).reshape(shape),
         np.array([r.invalid for r in refs], bool),
-        np.array([impossible_of(f) for f in figs], bool).reshape(shape) if known else None,
+        np.array([plausibility.cannot_walk(r.plausibility) for r in refs], bool).reshape(shape),
     )
 
 

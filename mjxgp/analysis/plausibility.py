@@ -252,14 +252,19 @@ def solution_rows(
     return rows
 
 
+IMPOSSIBLE = ((crossed, "legs crossed or touching"), (in_ground, "body in ground"))
+"""What no real robot could do: (flag of the figures, its words), each flag bool[...]."""
+
+
+def cannot_walk(fig: Mapping[str, Any]) -> np.ndarray:
+    """bool[...]: any of :data:`IMPOSSIBLE` in the figures (each f[...])."""
+    return np.logical_or.reduce([np.asarray(flag(fig), bool) for flag, _ in IMPOSSIBLE])
+
+
 def impossible(fig: Mapping[str, Any], index: tuple = ()) -> str:
-    """What no real robot could do in one recording, in words ("-" for nothing): crossed or
-    touching legs, a body part in the ground."""
-    found = [
-        words
-        for flag, words in ((crossed, "legs crossed or touching"), (in_ground, "body in ground"))
-        if bool(np.asarray(flag(fig))[index])
-    ]
+    """What no real robot could do in one recording (:data:`IMPOSSIBLE`), in words ("-" for
+    nothing)."""
+    found = [words for flag, words in IMPOSSIBLE if bool(np.asarray(flag(fig))[index])]
     return ", ".join(found) or "-"
 
 
