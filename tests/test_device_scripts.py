@@ -4,13 +4,23 @@ training queue's budget gate runs without training anything."""
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import subprocess
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
 SCRIPTS = sorted((Path(__file__).resolve().parents[1] / "experiments" / "device").glob("*.sh"))
+
+
+def device_module(name: str) -> ModuleType:
+    """experiments/device/<name>.py, imported (the folder is no package)."""
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS[0].parent / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def test_there_are_device_scripts() -> None:
@@ -107,15 +117,10 @@ def test_a_queue_starts_a_named_run_with_its_listed_settings(tmp_path: Path) -> 
 def test_the_robust_comparison_table_reads_the_committed_pilot(seed: str) -> None:
     """robust_compare_issue12.sh's last step, on the CPU pilot in experiments/results: each
     run's line, its transfer figures as stored, and a clear error for a missing run."""
-    import importlib.util
     import json
 
     root = SCRIPTS[0].parents[2]
-    spec = importlib.util.spec_from_file_location(
-        "robust_compare_table", root / "experiments/device/robust_compare_table.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = device_module("robust_compare_table")
     folder = root / "experiments/results/robust_pilot_cpu_issue12" / seed
     lines = mod.table(folder, ["paper", "k4"])
     assert (folder / "summary.txt").read_text().splitlines()[1:] == lines[1:]
@@ -166,14 +171,9 @@ def test_slimmed_wheels_lose_only_the_unimported_parts_and_their_record_lines(
     """slim_wheels.py: a wheel loses mujoco/experimental/ and mujoco/mjx/test_data/, from its
     files and its RECORD alike; every other file is kept byte for byte, and a second run changes
     nothing."""
-    import importlib.util
     import zipfile
 
-    spec = importlib.util.spec_from_file_location(
-        "slim_wheels", SCRIPTS[0].parent / "slim_wheels.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = device_module("slim_wheels")
     files = {
         "mujoco/__init__.py": b"import mujoco._structs\n",
         "mujoco/mjx/_src/io.py": b"x = 1\n",
