@@ -80,14 +80,16 @@ def _fmt_time(s: float) -> str:
     return f"{h}h{rem // 60:02d}m{rem % 60:02d}s" if h else f"{rem // 60}m{rem % 60:02d}s"
 
 
-def _redraw_parts(cfg: TrainConfig, shares: tuple, kind: str, what: str) -> str:
-    """``c1 0.2 % <kind> -> 96.0 % (1412 <what> redrawn, 30 rounds)`` per controller, from
-    (before, after, redrawn, rounds) arrays [R, C] of InitStats."""
+def _redraw_parts(
+    cfg: TrainConfig, shares: tuple, kind: str, what: str, rounds_are: str = "rounds"
+) -> str:
+    """``c1 0.2 % <kind> -> 96.0 % (1412 <what> redrawn, 30 <rounds_are>)`` per controller,
+    from (before, after, redrawn, rounds) arrays [R, C] of InitStats."""
     before, after, redrawn, rounds = (np.asarray(x) for x in shares)
     return "; ".join(
         f"c{c} {100 * float(np.mean(before[:, ci])):.1f} % {kind} -> "
         f"{100 * float(np.mean(after[:, ci])):.1f} % ({int(np.sum(redrawn[:, ci]))} {what} "
-        f"redrawn, {int(np.max(rounds[:, ci]))} rounds)"
+        f"redrawn, {int(np.max(rounds[:, ci]))} {rounds_are})"
         for ci, c in enumerate(cfg.controllers)
     )
 
@@ -102,9 +104,11 @@ def init_line(cfg: TrainConfig, stats: Any, seconds: float) -> str:
 
 
 def invalid_line(cfg: TrainConfig, stats: Any) -> str:
-    """``generation 0 evaluated: c2 48.6 % v_nan -> 0.0 % (243 individuals redrawn, 4 rounds)``."""
+    """``generation 0 evaluated: c2 48.6 % v_nan -> 0.0 % (243 individuals redrawn, 3
+    evaluations more)``: of candidates, then of the population (:func:`evolve.first_generation`)."""
     shares = (stats.invalid_before, stats.invalid, stats.invalid_redrawn, stats.invalid_rounds)
-    return f"generation 0 evaluated: {_redraw_parts(cfg, shares, 'v_nan', 'individuals')}"
+    parts = _redraw_parts(cfg, shares, "v_nan", "individuals", "evaluations more")
+    return f"generation 0 evaluated: {parts}"
 
 
 def progress_line(cfg: TrainConfig, m: Any, g: int, elapsed: float, eta: float, eps: float) -> str:

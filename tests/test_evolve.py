@@ -257,17 +257,34 @@ def test_generation_zero_individuals_that_score_v_nan_are_redrawn() -> None:
     random = np.arange(BASE.population) >= n_seeds
     bad = np.asarray(evolve.jit_step(state, ev_fn, BASE)[0].parents.invalid) & random
     assert bad.sum() >= 3
-    # a redraw replaces those individuals, and only those; the seeds stay
-    redrawn, n = evolve.redraw_invalid(state, jnp.asarray(bad), n_seeds, BASE, None, jnp.int32(0))
-    changed = np.any(np.asarray(redrawn.programs.ops != state.programs.ops), axis=(-2, -1))
-    np.testing.assert_array_equal(changed, bad)
-    np.testing.assert_array_equal(n, bad.sum(-1))
+    # every slot of the candidates' batch tries for one of them, in turn; the seeds get none
+    cand, target = evolve.invalid_candidates(state, jnp.asarray(bad), n_seeds, BASE, None, 0)
+    target = np.asarray(target)
+    for r in range(BASE.runs):
+        for c in range(len(BASE.controllers)):
+            own = np.flatnonzero(bad[r, c])
+            expect = np.resize(own, BASE.population) if own.size else -1
+            np.testing.assert_array_equal(target[r, c], expect)
+    tried = np.asarray(evolve.jit_step(cand, ev_fn, BASE)[0].parents.invalid)
+    # each takes its first candidate that passed, and only those individuals change
+    adopted, n, left = evolve.adopt_candidates(
+        state, cand.programs, jnp.asarray(target), jnp.asarray(tried), jnp.asarray(bad)
+    )
+    ops, cand_ops, old_ops = (np.asarray(x) for x in (adopted.programs.ops, cand.programs.ops,
+                                                       state.programs.ops))  # fmt: skip
+    for r, c, i in zip(*np.nonzero(bad), strict=True):
+        ok = np.flatnonzero((target[r, c] == i) & ~tried[r, c])
+        want = cand_ops[r, c, ok[0]] if ok.size else old_ops[r, c, i]
+        np.testing.assert_array_equal(ops[r, c, i], want)
+        assert bool(np.asarray(left)[r, c, i]) == (ok.size == 0)
+    np.testing.assert_array_equal(ops[~bad], old_ops[~bad])
+    np.testing.assert_array_equal(n, (bad & ~np.asarray(left)).sum(-1))
     # evaluated again until none scores v_nan; what is kept is that last evaluation's step
     init = jax.tree.map(np.asarray, init)
     new, m, stats = evolve.first_generation(state, ev_fn, BASE, n_seeds, 8, init)
     np.testing.assert_allclose(stats.invalid_before, bad[..., n_seeds:].mean(-1))
     assert np.all(stats.invalid == 0) and not np.any(np.asarray(new.parents.invalid) & random)
-    assert np.all(stats.invalid_redrawn >= bad.sum(-1)) and np.max(stats.invalid_rounds) >= 1
+    assert np.all(stats.invalid_redrawn >= bad.sum(-1)) and np.max(stats.invalid_rounds) >= 2
     assert int(new.generation) == 1 and int(m.generation) == 0
     again = evolve.first_generation(state, ev_fn, BASE, n_seeds, 8, init)
     for x, y in zip(jax.tree.leaves((new, m)), jax.tree.leaves(again[:2]), strict=True):

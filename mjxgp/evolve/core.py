@@ -203,8 +203,9 @@ class InitStats:
         invalid_before: f32[R, C] share of the random individuals that scored v_nan in their
             first evaluation (:func:`first_generation`; NaN: not evaluated yet).
         invalid: f32[R, C] that share in the evaluation generation 0 keeps.
-        invalid_redrawn: int32[R, C] individuals redrawn for scoring v_nan.
-        invalid_rounds: int32[R, C] evaluations repeated after those redraws.
+        invalid_redrawn: int32[R, C] individuals replaced for scoring v_nan.
+        invalid_rounds: int32[R, C] evaluations of the batch after the first (of candidates,
+            then of the population again).
     """
 
     feasible_before: jax.Array
@@ -440,7 +441,7 @@ def init_state(
     return state, stats
 
 
-def redraw_invalid(
+def invalid_candidates(
     state: EvolutionState,
     invalid: jax.Array,
     n_seeds: int,
@@ -448,35 +449,65 @@ def redraw_invalid(
     feasible_fn: FeasibleFn | None,
     round_: jax.Array,
 ) -> tuple[EvolutionState, jax.Array]:
-    """Generation 0 with its random individuals that scored v_nan (``invalid`` bool[R, C, P])
-    replaced, all four programs, by ramped half-and-half ones that pass ``feasible_fn``
-    (redrawn as :func:`feasible_population` does). The seeds stay. Deterministic per state and
-    ``round_``; the variation keys are left as they are. Returns (state, int32[R, C]
-    individuals redrawn)."""
+    """A throwaway generation 0 whose every slot holds a fresh candidate for one of the random
+    individuals that scored v_nan (``invalid`` bool[R, C, P]): with B of them in a (run,
+    controller), slot i tries for the (i mod B)-th, so each gets about P / B tries in one
+    evaluation of the batch, where a redraw per evaluation would take up to P / B evaluations.
+    The candidates are ramped half-and-half and pass ``feasible_fn`` as
+    :func:`feasible_population` makes them. Deterministic per state and ``round_``.
+    Returns (the candidates' state, int32[R, C, P] the individual each slot tries for; -1:
+    none, in a population without such individuals)."""
     n = cfg.population
     random = jnp.arange(n) >= n_seeds
     check = feasible_fn is not None and cfg.init_redraws > 0
 
-    def one(key: jax.Array, pop: Programs, bad: jax.Array, sensors: jax.Array):
+    def one(key: jax.Array, bad: jax.Array, sensors: jax.Array):
         k = jax.random.fold_in(jax.random.fold_in(key, INIT_EVAL_STREAM), round_)
         k_draw, k_fix = jax.random.split(k)
-        redo = jnp.broadcast_to((bad & random)[:, None], (n, 4))
-        cand = gp.ramped_half_and_half(k_draw, cfg.gp, cfg.init_pool * n, sensors)
-        cand_ok = feasible_fn(cand) if check else jnp.ones(cand.ops.shape[:2], bool)
-        pop, _, _ = _fill(pop, ~redo, cand, cand_ok, redo)
-        if check:  # a knee and a hip pitch from two candidates can fail together: check again
-            pop, _ = feasible_population(
-                k_fix, pop, n_seeds, sensors, feasible_fn, cfg.gp, cfg.init_redraws, cfg.init_pool
+        cand = gp.ramped_half_and_half(k_draw, cfg.gp, n, sensors)
+        if check:
+            cand, _ = feasible_population(
+                k_fix, cand, 0, sensors, feasible_fn, cfg.gp, cfg.init_redraws, cfg.init_pool
             )
-        return pop, jnp.sum(bad & random).astype(jnp.int32)
+        bad = bad & random
+        where = jnp.nonzero(bad, size=n, fill_value=-1)[0]  # the individuals, in order
+        count = jnp.sum(bad)
+        target = where[jnp.arange(n) % jnp.maximum(count, 1)]
+        return cand, jnp.where(count > 0, target, -1).astype(jnp.int32)
 
-    programs, redrawn = _map_rc(
-        one, state.keys, state.programs, invalid, sensors_mask(cfg), in_axes=("rc", "rc", "rc", "c")
+    programs, target = _map_rc(
+        one, state.keys, invalid, sensors_mask(cfg), in_axes=("rc", "rc", "c")
     )
-    return dataclasses.replace(state, programs=programs), redrawn
+    return dataclasses.replace(state, programs=programs), target
 
 
-_redraw_invalid_jit = jax.jit(redraw_invalid, static_argnums=(2, 3, 4))
+def adopt_candidates(
+    state: EvolutionState,
+    candidates: Programs,
+    target: jax.Array,
+    candidate_invalid: jax.Array,
+    invalid: jax.Array,
+) -> tuple[EvolutionState, jax.Array, jax.Array]:
+    """Give each individual of ``invalid`` (bool[R, C, P]) its first candidate that did not
+    score v_nan (:func:`invalid_candidates`: Programs[R, C, P, 4, L], ``target`` int32[R, C, P],
+    ``candidate_invalid`` bool[R, C, P] from their evaluation). Returns (state, int32[R, C]
+    individuals replaced, bool[R, C, P] those still without one)."""
+    n = target.shape[-1]
+
+    def one(pop: Programs, cand: Programs, target, cand_bad, bad):
+        tries = (target[None, :] == jnp.arange(n)[:, None]) & ~cand_bad[None, :]  # [P, P]
+        found = bad & jnp.any(tries, axis=1)
+        first = jnp.argmax(tries, axis=1)
+        new = jax.tree.map(lambda c, o: jnp.where(found[:, None, None], c[first], o), cand, pop)
+        return new, jnp.sum(found).astype(jnp.int32), bad & ~found
+
+    args = (state.programs, candidates, target, candidate_invalid, invalid)
+    programs, replaced, left = _map_rc(one, *args, in_axes=("rc",) * 5)
+    return dataclasses.replace(state, programs=programs), replaced, left
+
+
+_candidates_jit = jax.jit(invalid_candidates, static_argnums=(2, 3, 4))
+_adopt_jit = jax.jit(adopt_candidates)
 
 
 def first_generation(
@@ -490,36 +521,47 @@ def first_generation(
     step_feasibility: FeasibleFn | None = None,
 ) -> tuple[EvolutionState, Metrics, InitStats]:
     """:func:`step` of generation 0, whose random individuals must not score v_nan: as the
-    paper checked its initial individuals in Webots, those that do are redrawn
-    (:func:`redraw_invalid`) and generation 0 is evaluated again, up to ``rounds`` times.
+    paper checked its initial individuals in Webots, those that do are replaced and generation
+    0 is evaluated again.
 
+    Each of at most ``rounds`` rounds evaluates a batch of candidates for them
+    (:func:`invalid_candidates`) and gives each its first candidate that passed
+    (:func:`adopt_candidates`); once every one has one, or the rounds are spent, the population
+    itself is evaluated again (a candidate's result in another slot, or under another
+    perturbed world, may differ by round-off), and what that finds starts another round. All
+    through the one compiled step, whose variation the candidates' rounds discard.
     The check without physics (:func:`feasible_population`) is exact for controller 1 only
     (over the whole stage; v_nan counts until a fall): controller 2's programs read the
     sensors, which it can only hold at a standing robot's.
     Returns the step of the population kept, its metrics, and ``init`` with the invalid_*
-    figures. A loop over at most ``rounds`` + 1 compiled steps, once per run (not jitted)."""
+    figures. A Python loop over compiled steps, once per run (not jitted)."""
     random = jnp.arange(cfg.population) >= n_seeds
 
     def share(bad: jax.Array) -> jax.Array:
         return jnp.mean(bad[..., n_seeds:].astype(jnp.float32), axis=-1)
 
+    def run(s: EvolutionState) -> tuple[EvolutionState, Metrics, jax.Array]:
+        new, metrics = jit_step(s, evaluate_fn, cfg, step_feasibility)
+        return new, metrics, new.parents.invalid & random
+
+    new, metrics, bad = run(state)
+    before = share(bad)
     redrawn = jnp.zeros(state.programs.ops.shape[:2], jnp.int32)
-    before = None
-    for r in range(rounds + 1):
-        new, metrics = jit_step(state, evaluate_fn, cfg, step_feasibility)
-        bad = new.parents.invalid & random
-        if before is None:
-            before = share(bad)
+    evaluations = r = 0
+    while r < rounds and bool(jnp.any(bad)):
+        cand, target = _candidates_jit(state, bad, n_seeds, cfg, feasible_fn, jnp.int32(r))
+        tried, _ = jit_step(cand, evaluate_fn, cfg, step_feasibility)
+        state, n, bad = _adopt_jit(state, cand.programs, target, tried.parents.invalid, bad)
+        redrawn, r, evaluations = redrawn + n, r + 1, evaluations + 1
         if r == rounds or not bool(jnp.any(bad)):
-            break
-        state, n = _redraw_invalid_jit(state, bad, n_seeds, cfg, feasible_fn, jnp.int32(r))
-        redrawn = redrawn + n
+            new, metrics, bad = run(state)
+            evaluations += 1
     stats = dataclasses.replace(
         init,
         invalid_before=np.asarray(before),
         invalid=np.asarray(share(bad)),
         invalid_redrawn=np.asarray(redrawn),
-        invalid_rounds=np.full(redrawn.shape, r, np.int32),
+        invalid_rounds=np.full(redrawn.shape, evaluations, np.int32),
     )
     return new, metrics, stats
 
