@@ -2,8 +2,9 @@
 
 Two evaluators are compiled for the whole module (compile time dominates on CPU): the
 hand-tuned gait on 30 s of flat ground, and GP programs on a 1 s scenario holding every
-terrain as a stage. The checks of two options (sensors in every physics step, worlds sharded
-over two devices) compare against the second, so each compiles only its own variant.
+terrain as a stage. The check of sensors in every physics step compares against the
+second, so it compiles only its own variant; the worlds sharded over two devices run the toy
+physics (conftest.py).
 """
 
 import dataclasses
@@ -245,9 +246,13 @@ def test_sensors_once_per_period_change_only_round_off(gp_programs, gp_all_terra
 
 SHARDED = textwrap.dedent(
     """
-    import pickle, sys, jax, numpy as np
+    import pickle, sys
+    sys.path.insert(0, sys.argv[2])
+    import jax, numpy as np
+    from toy_physics import install
     from mjxgp.sim import make_evaluator
     assert len(jax.devices()) == 2, jax.devices()
+    install(setattr)
     with open(sys.argv[1], "rb") as f:
         scenario, programs, expected = pickle.load(f)
     two = make_evaluator(scenario, record=True)(programs)
@@ -256,31 +261,33 @@ SHARDED = textwrap.dedent(
         assert a.shape == b.shape, (f, a.shape, b.shape)
         if a.dtype == bool:
             np.testing.assert_array_equal(a, b, err_msg=f)
-        else:  # the seeds walk: round-off; the random programs flail: it grows, chaotically
-            np.testing.assert_allclose(a[:2], b[:2], rtol=1e-5, atol=1e-6, err_msg=f)
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-3, err_msg=f)
+        else:  # XLA vectorises a 4-world shard and an 8-world batch differently: round-off
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=f)
     assert len(two.fitness.sharding.device_set) in (1, 2)
     print("SHARDED-OK", np.asarray(two.forward).ravel()[:3])
     """
 )
 
 
-def test_two_devices_equal_one(gp_programs, gp_all_terrains, tmp_path):
+def test_two_devices_equal_one(gp_programs, toy_physics, tmp_path):
     """Sharding the worlds over two devices gives the one-device result: flags identical,
-    displacements to float32 rounding (XLA vectorises a 4-world shard and an 8-world batch
-    differently, which moves the last bits; a flailing random program grows that to 1e-4 m
-    in 1 s, measured). 7 individuals, so padding is used. Runs in a subprocess with two forced
-    CPU host devices (XLA reads the flag at start-up)."""
+    displacements to float32 rounding. 7 individuals, so padding is used. Which world a slot
+    holds is bookkeeping, so both sides run the toy physics (conftest.py; MJX's real step
+    would compile for minutes in the subprocess). Runs in a subprocess with two forced CPU
+    host devices (XLA reads the flag at start-up)."""
     n = N - 1
-    fields = ("fitness", "forward", "lateral", "fell", "invalid")
-    expected = {f: np.asarray(getattr(gp_all_terrains, f))[:n] for f in fields}
     programs = jax.device_get(jax.tree.map(lambda x: x[:n], gp_programs))
+    one = jax.device_get(make_evaluator(ALL_TERRAINS, record=True)(programs))
+    fields = ("fitness", "forward", "lateral", "fell", "invalid")
+    expected = {f: np.asarray(getattr(one, f)) for f in fields}
+    assert expected["fell"].any() and not expected["fell"].all()  # the toy worlds differ
+    assert np.ptp(expected["forward"]) > 1e-3
     job = tmp_path / "sharded.pkl"
     job.write_bytes(pickle.dumps((ALL_TERRAINS, programs, expected)))
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     out = subprocess.run(
-        [sys.executable, "-c", SHARDED, str(job)],
+        [sys.executable, "-c", SHARDED, str(job), os.path.dirname(__file__)],
         env=env,
         capture_output=True,
         text=True,
