@@ -240,9 +240,26 @@ def before_nan_while_live(tree: dict[str, Any]) -> dict[str, Any]:
     return {**tree, "sim": {**sim, "nan_after_end": True}}
 
 
+def before_leg_contact_rule(tree: dict[str, Any]) -> dict[str, Any]:
+    """A stored config tree from before ``sim.leg_contact_falls`` existed: the legs could
+    touch without ending the stage, so such a run resumes and replays scoring it that way."""
+    sim = tree.get("sim")
+    if not isinstance(sim, dict) or "leg_contact_falls" in sim:
+        return tree
+    return {**tree, "sim": {**sim, "leg_contact_falls": False}}
+
+
 def stored_meaning(tree: dict[str, Any]) -> dict[str, Any]:
     """A stored config tree with the defaults of when it was written, where today's differ."""
-    return before_nan_while_live(before_invalid_redraws(before_shared_copies(before_issue16(tree))))
+    for then in (
+        before_issue16,
+        before_shared_copies,
+        before_invalid_redraws,
+        before_nan_while_live,
+        before_leg_contact_rule,
+    ):
+        tree = then(tree)
+    return tree
 
 
 def parse_stored(text: str, where: str) -> TrainConfig:

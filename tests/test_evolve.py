@@ -214,6 +214,10 @@ def test_a_config_from_before_shared_copies_resumes_without_them() -> None:
     del tree["sim"]["nan_after_end"]  # a run from before v_nan stopped counting at a fall
     assert C.from_dict(C.stored_meaning(tree)).sim.nan_after_end
     assert not C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).sim.nan_after_end
+    tree = C.to_dict(SMOKE)
+    del tree["sim"]["leg_contact_falls"]  # a run from before touching legs ended a stage
+    assert not C.from_dict(C.stored_meaning(tree)).sim.leg_contact_falls
+    assert C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).sim.leg_contact_falls
 
 
 def test_generation_zero_is_redrawn_until_feasible() -> None:

@@ -119,12 +119,22 @@ def test_accurate_settings_keep_the_controller_the_fall_and_the_v_nan_rules():
     from mjxgp.sim.reference import ACCURATE, accurate_for
 
     run = SimConfig(
-        cpg=CPGConfig(frequency_hz=0.5), fall_height=0.15, timestep=0.01, nan_after_end=True
+        cpg=CPGConfig(frequency_hz=0.5),
+        fall_height=0.15,
+        timestep=0.01,
+        nan_after_end=True,
+        leg_contact_falls=False,
     )
     acc = accurate_for(run)
     assert acc.cpg == run.cpg and (acc.fall_height, acc.fall_tilt_deg) == (0.15, 50.0)
     assert acc.nan_after_end and not ACCURATE.nan_after_end
-    back = dict(cpg=ACCURATE.cpg, fall_height=ACCURATE.fall_height, nan_after_end=False)
+    assert not acc.leg_contact_falls and ACCURATE.leg_contact_falls
+    back = dict(
+        cpg=ACCURATE.cpg,
+        fall_height=ACCURATE.fall_height,
+        nan_after_end=False,
+        leg_contact_falls=True,
+    )
     assert dataclasses.replace(acc, **back) == ACCURATE
 
 
@@ -146,18 +156,24 @@ def test_fast_settings_do_not_change_the_gait():
 
 ALL_TERRAINS = Scenario(terrains=TERRAINS, duration_s=1.0, max_forward_m=0.8, c_fall=0.2)
 EXPLODING = ("exp(exp(exp(z * 60)))", "z / 0", "phi * 60 * 60", "exp(60) * phidot")
+# both hip rolls driven inward while the ramp carries the posture there: the legs touch at
+# 0.42 s (MuJoCo C, every terrain), before any joint leaves its range
+CROSSING = ("-50 * (z + 5)", "0", "0", "0")
 
 
 @pytest.fixture(scope="module")
 def gp_programs():
+    """Two seeds, random programs, CROSSING at N - 2 and EXPLODING at N - 1."""
     cfg = GPConfig()
     pop = init_population(
         jax.random.PRNGKey(0), cfg, N, True, parse_population(gait.seed_texts(2), cfg)
     )
-    bad = [parse(t, cfg) for t in EXPLODING]
-    ops = pop.ops.at[N - 1].set(jnp.stack([b.ops for b in bad]))
-    consts = pop.consts.at[N - 1].set(jnp.stack([b.consts for b in bad]))
-    return dataclasses.replace(pop, ops=ops, consts=consts)
+    for i, texts in ((N - 2, CROSSING), (N - 1, EXPLODING)):
+        prog = [parse(t, cfg) for t in texts]
+        ops = pop.ops.at[i].set(jnp.stack([b.ops for b in prog]))
+        consts = pop.consts.at[i].set(jnp.stack([b.consts for b in prog]))
+        pop = dataclasses.replace(pop, ops=ops, consts=consts)
+    return pop
 
 
 @pytest.fixture(scope="module")
@@ -224,6 +240,30 @@ def test_exploding_controller_is_flagged_and_penalised(gp_all_terrains):
     assert r.invalid[N - 1]
     assert np.isfinite(r.fitness[N - 1])
     assert r.fitness[N - 1] <= -ALL_TERRAINS.c_nan + 1.0
+
+
+def test_legs_touching_end_the_stage_as_a_fall(gp_programs, gp_all_terrains):
+    """sim.leg_contact_falls (the default): the first physics step with the legs touching
+    ends the stage as a fall, in MJX and in MuJoCo C alike; without the rule the robot stands
+    on with its legs pressed together."""
+    i, r = N - 2, gp_all_terrains
+    assert r.fell[i].all() and not r.invalid[i]
+    t = r.trajectory
+    ended = np.argmin(t.active[i], axis=-1)  # [S]: the period that ended each stage
+    assert np.all(ended > 0)
+    rows = np.arange(len(TERRAINS))
+    assert np.all(t.leg_contact[i, rows, ended] > 0)  # it touched in that period
+    assert not np.any(t.leg_contact[i] * t.active[i])  # and never while the stage ran
+    assert not np.any(t.leg_contact[:2] * t.active[:2])  # the seeds' legs never touch
+    rhs = functools.partial(lowered_rhs, cfg=GPConfig())
+    one = jax.tree.map(lambda x: x[i], lower(gp_programs))
+    for rule in (True, False):
+        c = simulate_stage(rhs, one, ALL_TERRAINS, 0, SimConfig(leg_contact_falls=rule))
+        assert c.fell == rule
+        touching = c.leg_contact[c.active] > 0
+        assert touching.any() != rule  # without the rule it stands on, touching
+    c = simulate_stage(rhs, one, ALL_TERRAINS, 0, SimConfig())
+    assert abs(int(np.argmin(c.active)) - int(ended[0])) <= 1  # the same period, or next
 
 
 def test_sensors_once_per_period_change_only_round_off(gp_programs, gp_all_terrains):

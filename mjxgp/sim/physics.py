@@ -140,6 +140,18 @@ class SimConfig:
             "to its end): the rule of runs made before 2026-12-18; false: only while it runs"
         },
     )
+    # The legs collide (issue 10), so they cannot pass through each other, but selection
+    # found gaits that walk with them pressed together (3 of the flat run's 8 bests at
+    # generation 25, up to 12 N): the plausibility rules call that no gait (README, "The
+    # paper's claims"), and fitness must not reward it.
+    leg_contact_falls: bool = dataclasses.field(
+        default=True,
+        metadata={
+            "help": "a stage ends as a fall (eq. 8's v_fall) at the first physics step with "
+            "any contact force between the two legs; false: the rule of runs made before "
+            "2026-12-23, the legs may touch"
+        },
+    )
     robust: RobustConfig = dataclasses.field(
         default=RobustConfig(),
         metadata={"help": "randomised worlds (issue 12); off: the paper's single world"},

@@ -50,9 +50,9 @@ ACCURATE = SimConfig(
 )
 
 
-EVOLVED_UNDER = ("cpg", "fall_height", "fall_tilt_deg", "nan_after_end")
+EVOLVED_UNDER = ("cpg", "fall_height", "fall_tilt_deg", "nan_after_end", "leg_contact_falls")
 """SimConfig fields that are part of what a run's programs evolved under, not physics: the
-controller (the CPG), the fall rule and the v_nan rule."""
+controller (the CPG), the fall rules (leg contact's too) and the v_nan rule."""
 
 
 def accurate_for(sim: SimConfig) -> SimConfig:
@@ -268,7 +268,8 @@ def simulate_stage(
         invalid = invalid or ((sim.nan_after_end or not done) and (bool(bad) or not finite))
         if not done and finite:
             disp = d.xpos[torso, :2] - start
-            if bool(_fallen(d.xpos[torso], d.xmat[torso][8], tid, sim)):
+            touched = sim.leg_contact_falls and any(step[0] > 0 for step in steps)
+            if touched or bool(_fallen(d.xpos[torso], d.xmat[torso][8], tid, sim)):
                 fell = done = True
             elif scenario.max_forward_m is not None and disp[0] >= scenario.max_forward_m:
                 done = True

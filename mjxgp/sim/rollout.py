@@ -242,42 +242,52 @@ def substeps(
     terrain: jax.Array,
     command: Callable[[mjx.Data, jax.Array], mjx.Data] | None = None,
     model: tuple[mjx.Model, mjx.Model] | None = None,
-) -> tuple[mjx.Data, Any]:
+) -> tuple[mjx.Data, Any, jax.Array]:
     """A control period's n_sub physics steps, the ground placed before each. `command(d, i)`
     (sim.robust's delayed command) is applied before step i; `model` = (full, quiet) models
     of a perturbed world. The sensors are computed for the last step only (the one the
     controller reads) unless sim.sensors_each_substep; they never feed the physics, so the
     states are the same up to float32 round-off (the loop compiles differently). Returns the
-    state and, when recording, servo_stats per step."""
+    state, servo_stats per step when recording, and bool[]: the legs touched in a step
+    (sim.leg_contact_falls; False when it is off)."""
     full, quiet = model if model is not None else (pl.mx, pl.mx_quiet)
+    watch = pl.sim.leg_contact_falls
 
-    def one(dd: mjx.Data, i: jax.Array, mx: mjx.Model):
+    def one(dd: mjx.Data, i: jax.Array, mx: mjx.Model, touched: jax.Array):
         if command is not None:
             dd = command(dd, i)
         dd = place(pl, dd, terrain)
         before = integrated_state(dd)
         dd = mjx.step(mx, dd)
-        return dd, before, (servo_stats(pl, dd) if pl.record else None)
+        if watch:
+            touched = touched | (leg_contact_force(dd, pl.idx, pl.contact_rows) > 0)
+        return dd, before, (servo_stats(pl, dd) if pl.record else None), touched
 
     unroll = pl.sim.substep_unroll
+    untouched = jnp.bool_(False)
     if quiet is full:
 
-        def sensing_step(dd, i):
-            dd, _, stats = one(dd, i, full)
-            return dd, stats
+        def sensing_step(carry, i):
+            dd, _, stats, touched = one(carry[0], i, full, carry[1])
+            return (dd, touched), stats
 
-        return jax.lax.scan(sensing_step, d, jnp.arange(pl.n_sub), unroll=unroll)
+        (d, touched), stats = jax.lax.scan(
+            sensing_step, (d, untouched), jnp.arange(pl.n_sub), unroll=unroll
+        )
+        return d, stats, touched
 
     def quiet_step(carry, i):
-        dd, before, stats = one(carry[0], i, quiet)
-        return (dd, before), stats
+        dd, before, stats, touched = one(carry[0], i, quiet, carry[2])
+        return (dd, before, touched), stats
 
     # One copy of the step in the loop (a second, sensing copy for the last step would double
     # the compiled program): the last step's sensors are computed after it, from the state it
     # integrated, which is all MuJoCo's sensor stage reads that the integrator changes.
     start = integrated_state(d)
-    (d, last), stats = jax.lax.scan(quiet_step, (d, start), jnp.arange(pl.n_sub), unroll=unroll)
-    return sense_before_integration(full, d, last), stats
+    (d, last, touched), stats = jax.lax.scan(
+        quiet_step, (d, start, untouched), jnp.arange(pl.n_sub), unroll=unroll
+    )
+    return sense_before_integration(full, d, last), stats, touched
 
 
 def integrated_state(d: mjx.Data) -> tuple[jax.Array, ...]:
@@ -329,16 +339,26 @@ def read_sensors(pl: Plant, d: mjx.Data, noise: tuple | None = None) -> jax.Arra
 
 
 def end_period(
-    pl: Plant, d: mjx.Data, d0: mjx.Data, w: _World, z, bad, terrain: jax.Array, max_forward
+    pl: Plant,
+    d: mjx.Data,
+    d0: mjx.Data,
+    w: _World,
+    z,
+    bad,
+    terrain: jax.Array,
+    max_forward,
+    touched: jax.Array,
 ) -> _World:
-    """After a period's physics: restart a blown-up world, track displacement and falls."""
+    """After a period's physics: restart a blown-up world, track displacement and falls (a
+    period whose physics steps had the legs touching is one, with sim.leg_contact_falls:
+    `touched` from substeps)."""
     torso = pl.idx.torso_body
     finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
     # a world whose physics blew up restarts from its start state, so no NaN spreads
     d = jax.tree.map(lambda a, b: jnp.where(finite, a, b), d, d0)
     pos = d.xpos[torso]
     disp_now = pos[:2] - d0.xpos[torso, :2]
-    fell_now = fallen(pos, d.xmat[torso, 2, 2], terrain, pl.sim) & finite
+    fell_now = (fallen(pos, d.xmat[torso, 2, 2], terrain, pl.sim) | touched) & finite
     live = ~w.done
     disp = jnp.where(live & finite, disp_now, w.disp)
     done = w.done | ~finite | fell_now | (disp[0] >= max_forward)
@@ -394,8 +414,8 @@ def control_period(
     # what the programs read this period (recomputed only when recording; XLA shares it)
     inputs = program_inputs(w.z, k, sensors, cpg)[:, 0] if pl.record else None
     d = w.data.replace(ctrl=w.data.ctrl.at[pl.leg_ctrl].set(q.ravel()))
-    d, stats = substeps(pl, d, terrain)
-    w = end_period(pl, d, d0, w, z, bad, terrain, max_forward)
+    d, stats, touched = substeps(pl, d, terrain)
+    w = end_period(pl, d, d0, w, z, bad, terrain, max_forward, touched)
     return w, (period_record(pl, w, inputs, stats, terrain) if pl.record else None)
 
 
@@ -412,9 +432,10 @@ def robust_programs(
 
 def robust_physics(
     pl: Plant, terrain, model: mjx.Model, d: mjx.Data, q, arrival, k, p: Perturbation
-) -> mjx.Data:
+) -> tuple[mjx.Data, jax.Array]:
     """The physics' half of robust_period: the push, the command arriving `arrival` physics
-    steps into the period, the substeps in the world's own model."""
+    steps into the period, the substeps in the world's own model. Returns the state and
+    substeps' leg-contact flag."""
     d = d.replace(qvel=kick(d.qvel, p, k))
 
     def command(dd: mjx.Data, i: jax.Array) -> mjx.Data:
@@ -425,8 +446,8 @@ def robust_physics(
     quiet = model  # the world's own options, with the sensors off unless sensors_each_substep
     if pl.mx_quiet is not pl.mx:
         quiet = model.replace(opt=model.opt.replace(disableflags=pl.mx_quiet.opt.disableflags))
-    d, _ = substeps(pl, d, terrain, command, (model, quiet))
-    return d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))  # arrived by the period's end
+    d, _, touched = substeps(pl, d, terrain, command, (model, quiet))
+    return d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel())), touched  # arrived by now
 
 
 def robust_period(
@@ -434,8 +455,8 @@ def robust_period(
 ) -> tuple[_World, None]:
     """control_period in a perturbed world (mjxgp.sim.randomise gives the semantics)."""
     z, q, bad, arrival = robust_programs(pl, params, w.z, k, raw_sensors(pl, w.data), p)
-    d = robust_physics(pl, terrain, model, w.data, q, arrival, k, p)
-    return end_period(pl, d, w.start, w, z, bad, terrain, max_forward), None
+    d, touched = robust_physics(pl, terrain, model, w.data, q, arrival, k, p)
+    return end_period(pl, d, w.start, w, z, bad, terrain, max_forward, touched), None
 
 
 def world_start(pl: Plant, model: mjx.Model, d: mjx.Data, pose: jax.Array, terrain) -> mjx.Data:
@@ -740,7 +761,7 @@ def compacted_loop(
     fixed: Any,
     max_forward: Any,
     programs: Callable[..., tuple],
-    physics: Callable[..., mjx.Data],
+    physics: Callable[..., tuple[mjx.Data, jax.Array]],
 ) -> tuple[_World, jax.Array]:
     """The period loop of a compacting evaluation (sim.compact_levels) over B flat worlds.
 
@@ -750,15 +771,15 @@ def compacted_loop(
     worlds' state, start, terrain and `fixed` gathered for them. Each period
     `programs(k, z, raw)` gives (z, q, bad, extra) for all worlds from their raw_sensors as
     last read, and `physics(fixed, d, terrain, q, extra, k)` a slot's state after its
-    substeps; end_period (v_nan from the physics only) follows, and what a finished world's
-    slot gives is dropped. The slots go through the capacities, moving on as soon as the live
-    worlds fit the next (the last, 0: no physics). Returns (`full` at the end, the share of
-    world-periods the physics ran)."""
+    substeps and their leg-contact flag; end_period (v_nan from the physics only) follows,
+    and what a finished world's slot gives is dropped. The slots go through the capacities,
+    moving on as soon as the live worlds fit the next (the last, 0: no physics). Returns
+    (`full` at the end, the share of world-periods the physics ran)."""
 
     def slot_period(inputs, d, start, w, q, extra, k):
         terrain, own = inputs
-        d = physics(own, d, terrain, q, extra, k)
-        w = end_period(pl, d, start, w, w.z, jnp.bool_(False), terrain, max_forward)
+        d, touched = physics(own, d, terrain, q, extra, k)
+        w = end_period(pl, d, start, w, w.z, jnp.bool_(False), terrain, max_forward, touched)
         return w, raw_sensors(pl, w.data)
 
     on_slots = jax.vmap(slot_period, in_axes=(0, 0, 0, 0, 0, 0, None))
@@ -851,7 +872,8 @@ def compacting_evaluator(
 
         def physics(_, d, terrain, q, __, k):
             d = d.replace(ctrl=d.ctrl.at[pl.leg_ctrl].set(q.ravel()))
-            return substeps(pl, d, terrain)[0]
+            d, _, touched = substeps(pl, d, terrain)
+            return d, touched
 
         def programs(k, z, raw):
             shaped = lambda a: a.reshape(n, n_stages, *a.shape[1:])  # noqa: E731
