@@ -375,12 +375,20 @@ def bench_c(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
     return t
 
 
+def torso_falls_only(sim: SimConfig) -> SimConfig:
+    """``sim`` without sim.leg_contact_falls, for the MJX side of a fidelity check:
+    c_outcomes (mujoco.rollout) sees no contacts, so both sides score the torso's falls alone;
+    a check of the physics needs no scoring rule."""
+    return dataclasses.replace(sim, leg_contact_falls=False)
+
+
 def c_outcomes(
     programs: Any, horizon: float, sim: SimConfig, gp: GPConfig, threads: int = 0, chunk: int = 16
 ) -> dict[str, np.ndarray]:
     """Open-loop programs on flat ground in MuJoCo C under `sim`, scored as MJX scores them:
     f64[N] forward and lateral torso displacement (m), frozen at a fall, and bool[N] fell
-    (SimConfig's fall rule, checked at every physics step), and f64[N] done_share, the share
+    (SimConfig's torso fall rule, checked at every physics step; not the leg-contact one:
+    mujoco.rollout returns no contacts), and f64[N] done_share, the share
     of physics steps after the fall. `chunk` individuals at a time
     bound the memory of the recorded states."""
     pool = _CPool(sim, threads)
@@ -425,9 +433,8 @@ def bench_fidelity(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
     # through the replay path (recorded, padded; the same values as training's evaluator):
     # one compiled program for this and every replay of the same scenario and settings
     n = int(programs.ops.shape[0])
-    r = replay.replay_mjx(
-        [jax.tree.map(operator.itemgetter(i), programs) for i in range(n)], sc, cfg.sim, cfg.gp
-    )
+    individuals = [jax.tree.map(operator.itemgetter(i), programs) for i in range(n)]
+    r = replay.replay_mjx(individuals, sc, torso_falls_only(cfg.sim), cfg.gp)
     valid = ~np.asarray(r.invalid)
     n_valid = int(valid.sum())
     if n_valid < 2:

@@ -245,7 +245,7 @@ def bench_lever_fidelity(cfg: Any, programs: Any, horizon: float) -> dict[str, A
     against one MuJoCo C run at `cfg.reference`, over the individuals valid in MJX under every
     lever; with each lever's verdict against as_is (FIDELITY_TOLERANCE). MuJoCo C under each
     lever's settings is compared too, which separates the settings from float32."""
-    from mjxgp.bench import c_outcomes, fidelity_stats
+    from mjxgp.bench import c_outcomes, fidelity_stats, torso_falls_only
 
     sc = dataclasses.replace(SCENARIOS[cfg.scenario], duration_s=horizon)
     if any(t != "flat" for t in sc.terrains):
@@ -258,7 +258,7 @@ def bench_lever_fidelity(cfg: Any, programs: Any, horizon: float) -> dict[str, A
     for name in list(names):
         print(f"[bench] lever_fidelity: MJX, {name}, {n} individuals", flush=True)
         try:
-            ev = make_evaluator(sc, lever_sim(name, cfg.sim), gp=cfg.gp)
+            ev = make_evaluator(sc, torso_falls_only(lever_sim(name, cfg.sim)), gp=cfg.gp)
         except NotImplementedError as e:  # e.g. MJX has no elliptic cone for condim 1
             unsupported[name] = f"MJX: {e}"
             names.remove(name)

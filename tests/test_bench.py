@@ -27,8 +27,8 @@ def test_bad_settings_are_named(capsys) -> None:
 def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
     """With the reference equal to the simulated setting, MuJoCo C must match itself exactly
     and MJX must agree with it: this checks the state indexing and fall rule of the C path.
-    At the smoke run's own settings (its short ramp, so it moves), so MJX replays it with the
-    evaluator the analysis tests compiled."""
+    At the smoke run's own settings (its short ramp, so it moves), the MJX side without the
+    leg-contact rule, which the C side (mujoco.rollout) cannot see (bench.torso_falls_only)."""
     run = runfolder.load_config(smoke_run)
     sim = run.sim
     assert sim == SimConfig(cpg=CPGConfig(ramp_s=0.5))

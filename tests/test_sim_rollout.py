@@ -396,7 +396,11 @@ def test_v_nan_counts_while_the_stage_runs(toy_physics):
     rhs = functools.partial(lowered_rhs, cfg=cfg)
     first = jax.tree.map(lambda x: x[0], lower(programs))
     for fall_height, after, want in ((0.2, False, True), (0.5, False, False), (0.5, True, True)):
-        sim = SimConfig(cpg=ramp, fall_height=fall_height, nan_after_end=after)
+        # the yawing feet meet: with the leg-contact rule that would be the fall this test
+        # sets by fall_height alone
+        sim = SimConfig(
+            cpg=ramp, fall_height=fall_height, nan_after_end=after, leg_contact_falls=False
+        )
         c = simulate_stage(rhs, first, scenario, 0, sim, feedback=False)
         assert c.fell == (fall_height > 0.33) and c.invalid == want, (fall_height, after)
         if fall_height < 0.33:  # the toy physics does not fall the way MuJoCo does
