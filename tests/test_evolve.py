@@ -255,6 +255,19 @@ def _fake_with_v_nan():
     return evaluate
 
 
+@functools.cache
+def _fake_all_v_nan():
+    """The fake evaluator with every program scoring v_nan."""
+    plain = fake_evaluator(1)
+
+    @jax.jit
+    def evaluate(programs):
+        r = plain(programs)
+        return dataclasses.replace(r, invalid=jnp.ones_like(r.invalid))
+
+    return evaluate
+
+
 def test_generation_zero_individuals_that_score_v_nan_are_redrawn() -> None:
     ev_fn, n_seeds = _fake_with_v_nan(), SMOKE.n_seeds
     state, init = evolve.jit_init(BASE, KEY, SEEDS)
@@ -293,6 +306,11 @@ def test_generation_zero_individuals_that_score_v_nan_are_redrawn() -> None:
     again = evolve.first_generation(state, ev_fn, BASE, n_seeds, 8, init)
     for x, y in zip(jax.tree.leaves((new, m)), jax.tree.leaves(again[:2]), strict=True):
         np.testing.assert_array_equal(x, y)
+    # no candidate ever passes: the rounds are spent on candidates alone, for the population
+    # did not change since its evaluation
+    stuck = evolve.first_generation(state, _fake_all_v_nan(), BASE, n_seeds, 3, init)[2]
+    assert np.all(stuck.invalid_rounds == 3) and np.all(stuck.invalid_redrawn == 0)
+    np.testing.assert_array_equal(stuck.invalid, 1.0)
     # rounds=0: the step as it was
     plain = evolve.first_generation(state, ev_fn, BASE, n_seeds, 0, init)
     np.testing.assert_array_equal(

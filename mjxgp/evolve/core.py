@@ -548,14 +548,16 @@ def first_generation(
     before = share(bad)
     redrawn = jnp.zeros(state.programs.ops.shape[:2], jnp.int32)
     evaluations = r = 0
+    stale = False  # individuals adopted since the population's last evaluation
     while r < rounds and bool(jnp.any(bad)):
         cand, target = _candidates_jit(state, bad, n_seeds, cfg, feasible_fn, jnp.int32(r))
         tried, _ = jit_step(cand, evaluate_fn, cfg, step_feasibility)
         state, n, bad = _adopt_jit(state, cand.programs, target, tried.parents.invalid, bad)
         redrawn, r, evaluations = redrawn + n, r + 1, evaluations + 1
-        if r == rounds or not bool(jnp.any(bad)):
+        stale = stale or bool(jnp.any(n > 0))
+        if stale and (r == rounds or not bool(jnp.any(bad))):
             new, metrics, bad = run(state)
-            evaluations += 1
+            evaluations, stale = evaluations + 1, False
     stats = dataclasses.replace(
         init,
         invalid_before=np.asarray(before),
