@@ -430,8 +430,8 @@ def bench_fidelity(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
     if any(t != "flat" for t in sc.terrains):
         return {"skipped": "the fidelity check runs open loop on flat ground only"}
     sc = dataclasses.replace(sc, duration_s=horizon)
-    # through the replay path (recorded, padded; the same values as training's evaluator):
-    # one compiled program for this and every replay of the same scenario and settings
+    # through the replay path (recorded, padded; the same values as training's evaluator),
+    # without the leg-contact rule, which the C side cannot score (torso_falls_only)
     n = int(programs.ops.shape[0])
     individuals = [jax.tree.map(operator.itemgetter(i), programs) for i in range(n)]
     r = replay.replay_mjx(individuals, sc, torso_falls_only(cfg.sim), cfg.gp)

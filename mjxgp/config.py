@@ -231,22 +231,24 @@ def before_invalid_redraws(tree: dict[str, Any]) -> dict[str, Any]:
     return tree if "init_invalid_redraws" in tree else {**tree, "init_invalid_redraws": 0}
 
 
+def _sim_setting_then(tree: dict[str, Any], name: str, then: Any) -> dict[str, Any]:
+    """``tree`` with ``sim.<name>`` set to ``then`` where a stored config lacks it."""
+    sim = tree.get("sim")
+    if not isinstance(sim, dict) or name in sim:
+        return tree
+    return {**tree, "sim": {**sim, name: then}}
+
+
 def before_nan_while_live(tree: dict[str, Any]) -> dict[str, Any]:
     """A stored config tree from before ``sim.nan_after_end`` existed: v_nan counted to the
     stage's end, after a fall too, so such a run resumes and replays scoring it that way."""
-    sim = tree.get("sim")
-    if not isinstance(sim, dict) or "nan_after_end" in sim:
-        return tree
-    return {**tree, "sim": {**sim, "nan_after_end": True}}
+    return _sim_setting_then(tree, "nan_after_end", True)
 
 
 def before_leg_contact_rule(tree: dict[str, Any]) -> dict[str, Any]:
     """A stored config tree from before ``sim.leg_contact_falls`` existed: the legs could
     touch without ending the stage, so such a run resumes and replays scoring it that way."""
-    sim = tree.get("sim")
-    if not isinstance(sim, dict) or "leg_contact_falls" in sim:
-        return tree
-    return {**tree, "sim": {**sim, "leg_contact_falls": False}}
+    return _sim_setting_then(tree, "leg_contact_falls", False)
 
 
 def stored_meaning(tree: dict[str, Any]) -> dict[str, Any]:

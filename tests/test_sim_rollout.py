@@ -257,13 +257,13 @@ def test_legs_touching_end_the_stage_as_a_fall(gp_programs, gp_all_terrains):
     assert not np.any(t.leg_contact[:2] * t.active[:2])  # the seeds' legs never touch
     rhs = functools.partial(lowered_rhs, cfg=GPConfig())
     one = jax.tree.map(lambda x: x[i], lower(gp_programs))
-    for rule in (True, False):
-        c = simulate_stage(rhs, one, ALL_TERRAINS, 0, SimConfig(leg_contact_falls=rule))
-        assert c.fell == rule
-        touching = c.leg_contact[c.active] > 0
+    c = {rule: simulate_stage(rhs, one, ALL_TERRAINS, 0, SimConfig(leg_contact_falls=rule))
+         for rule in (True, False)}  # fmt: skip
+    for rule, stage in c.items():
+        assert stage.fell == rule
+        touching = stage.leg_contact[stage.active] > 0
         assert touching.any() != rule  # without the rule it stands on, touching
-    c = simulate_stage(rhs, one, ALL_TERRAINS, 0, SimConfig())
-    assert abs(int(np.argmin(c.active)) - int(ended[0])) <= 1  # the same period, or next
+    assert abs(int(np.argmin(c[True].active)) - int(ended[0])) <= 1  # the same period, or next
 
 
 def test_sensors_once_per_period_change_only_round_off(gp_programs, gp_all_terrains):
