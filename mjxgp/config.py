@@ -116,11 +116,12 @@ class TrainConfig:
         default=8, metadata={"help": "candidates drawn per redraw round, times the population"}
     )
     init_invalid_redraws: int = field(
-        default=8,
+        default=4,
         metadata={
-            "help": "rounds of redrawing generation 0's random individuals that score v_nan "
-            "in its evaluation, then evaluating it again (the paper checked them in its "
-            "simulator; the check without physics cannot know controller 2's sensors); 0: off"
+            "help": "evaluations of generation 0 after its first that replace its random "
+            "individuals scoring v_nan: batches of candidates, then the population again, "
+            "which is always the last (the paper checked them in its simulator; the check "
+            "without physics cannot know controller 2's sensors); 0: off, else at least 2"
         },
     )
     offspring_redraws: int = field(
@@ -384,9 +385,10 @@ def validate(cfg: TrainConfig) -> TrainConfig:
     need(cfg.init_redraws >= 0, "init_redraws", f"must be >= 0, got {cfg.init_redraws}")
     need(cfg.init_pool >= 1, "init_pool", f"must be >= 1, got {cfg.init_pool}")
     need(
-        cfg.init_invalid_redraws >= 0,
+        cfg.init_invalid_redraws == 0 or cfg.init_invalid_redraws >= 2,
         "init_invalid_redraws",
-        f"must be >= 0, got {cfg.init_invalid_redraws}",
+        "must be 0 (off) or >= 2 (a batch of candidates, then the population again), "
+        f"got {cfg.init_invalid_redraws}",
     )
     need(
         cfg.offspring_redraws >= 0,

@@ -104,7 +104,7 @@ def init_line(cfg: TrainConfig, stats: Any, seconds: float) -> str:
 
 
 def invalid_line(cfg: TrainConfig, stats: Any) -> str:
-    """``generation 0 evaluated: c2 48.6 % v_nan -> 0.0 % (243 individuals redrawn, 3
+    """``generation 0 evaluated: c2 48.6 % v_nan -> 0.0 % (243 individuals redrawn, 2
     evaluations more)``: of candidates, then of the population (:func:`evolve.first_generation`)."""
     shares = (stats.invalid_before, stats.invalid, stats.invalid_redrawn, stats.invalid_rounds)
     parts = _redraw_parts(cfg, shares, "v_nan", "individuals", "evaluations more")
@@ -363,6 +363,10 @@ def generations(
             state, metrics, logs.init = evolve.first_generation(
                 state, evaluate_fn, ec, cfg.n_seeds, cfg.init_invalid_redraws,
                 begun.init_stats, default_feasibility(cfg), step_feasibility,
+                lambda kind, done, left: print(
+                    f"generation 0: evaluation {done}/{cfg.init_invalid_redraws} more ({kind}), "
+                    f"{int(left.sum())} random individuals v_nan", flush=True
+                ),
             )  # fmt: skip
             print(invalid_line(cfg, logs.init), flush=True)
         else:

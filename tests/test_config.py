@@ -145,6 +145,7 @@ def test_nested_sim_settings_are_reachable() -> None:
         (["exp=flat", "controllers=[1,1]"], "controllers"),
         (["exp=flat", "scenario.terrains=[mars]"], "scenario.terrains"),
         (["exp=flat", "scenario.c_fall=-0.5"], "scenario.c_fall"),
+        (["exp=flat", "init_invalid_redraws=1"], "init_invalid_redraws"),  # no room for both
         (["exp=flat", "gp.p_crossover=1.5"], "gp.p_crossover"),
         (["exp=flat", "sim.timestep=0.003"], "sim.cpg.control_dt"),
         (["exp=nope"], "exp"),

@@ -209,7 +209,8 @@ def test_a_config_from_before_shared_copies_resumes_without_them() -> None:
     tree = C.to_dict(SMOKE)
     del tree["init_invalid_redraws"]  # a run from before the redraws after evaluation
     assert C.from_dict(C.stored_meaning(tree)).init_invalid_redraws == 0
-    assert C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).init_invalid_redraws == 8
+    kept = C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).init_invalid_redraws
+    assert kept == SMOKE.init_invalid_redraws > 0
     tree = C.to_dict(SMOKE)
     del tree["sim"]["nan_after_end"]  # a run from before v_nan stopped counting at a fall
     assert C.from_dict(C.stored_meaning(tree)).sim.nan_after_end
@@ -306,10 +307,10 @@ def test_generation_zero_individuals_that_score_v_nan_are_redrawn() -> None:
     again = evolve.first_generation(state, ev_fn, BASE, n_seeds, 8, init)
     for x, y in zip(jax.tree.leaves((new, m)), jax.tree.leaves(again[:2]), strict=True):
         np.testing.assert_array_equal(x, y)
-    # no candidate ever passes: the rounds are spent on candidates alone, for the population
-    # did not change since its evaluation
+    # no candidate ever passes: candidates alone, for the population did not change since its
+    # evaluation, and not in the last evaluation, kept for the population's
     stuck = evolve.first_generation(state, _fake_all_v_nan(), BASE, n_seeds, 3, init)[2]
-    assert np.all(stuck.invalid_rounds == 3) and np.all(stuck.invalid_redrawn == 0)
+    assert np.all(stuck.invalid_rounds == 2) and np.all(stuck.invalid_redrawn == 0)
     np.testing.assert_array_equal(stuck.invalid, 1.0)
     # rounds=0: the step as it was
     plain = evolve.first_generation(state, ev_fn, BASE, n_seeds, 0, init)
@@ -317,6 +318,41 @@ def test_generation_zero_individuals_that_score_v_nan_are_redrawn() -> None:
         plain[0].parents.invalid, evolve.jit_step(state, ev_fn, BASE)[0].parents.invalid
     )
     assert np.all(plain[2].invalid_rounds == 0)
+
+
+@functools.cache
+def _fake_slot_v_nan():
+    """The fake evaluator with a program's v_nan depending on its slot too: a candidate that
+    passed in one slot may fail in its individual's, as re-evaluations on the GPU found."""
+    plain = fake_evaluator(1)
+
+    @jax.jit
+    def evaluate(programs):
+        r = plain(programs)
+        slot = jnp.arange(programs.ops.shape[0])
+        bad = (jnp.sum(programs.ops * 7 + 3, axis=(-2, -1)) + slot) % 3 == 0
+        return dataclasses.replace(r, invalid=r.invalid | bad, fitness=r.fitness - 10.0 * bad)
+
+    return evaluate
+
+
+def test_generation_zero_spends_at_most_its_evaluations_and_ends_on_the_population() -> None:
+    state, init = evolve.jit_init(BASE, KEY, SEEDS)
+    init = jax.tree.map(np.asarray, init)
+    seen = []
+    new, _, stats = evolve.first_generation(
+        state, _fake_slot_v_nan(), BASE, SMOKE.n_seeds, 4, init,
+        on_evaluation=lambda kind, done, left: seen.append((kind, done, left.shape)),
+    )  # fmt: skip
+    shape = (BASE.runs, len(BASE.controllers))
+    want = ["candidates", "population", "candidates", "population"]
+    assert seen == [(k, i + 1, shape) for i, k in enumerate(want)]  # the chase is cut off
+    assert np.all(stats.invalid_rounds == 4) and np.all(stats.invalid_redrawn > 0)
+    # what is reported is the kept population's own last evaluation
+    random = np.arange(BASE.population) >= SMOKE.n_seeds
+    kept = np.asarray(new.parents.invalid)[..., random].mean(-1)
+    np.testing.assert_allclose(stats.invalid, kept, rtol=1e-6)
+    assert stats.invalid.sum() < stats.invalid_before.sum()
 
 
 def test_offspring_that_fail_the_check_are_varied_again() -> None:

@@ -515,24 +515,28 @@ def first_generation(
     evaluate_fn: EvaluateFn,
     cfg: EvolveConfig,
     n_seeds: int,
-    rounds: int,
+    evaluations: int,
     init: InitStats,
     feasible_fn: FeasibleFn | None = None,
     step_feasibility: FeasibleFn | None = None,
+    on_evaluation: Callable[[str, int, np.ndarray], None] | None = None,
 ) -> tuple[EvolutionState, Metrics, InitStats]:
     """:func:`step` of generation 0, whose random individuals must not score v_nan: as the
     paper checked its initial individuals in Webots, those that do are replaced and generation
     0 is evaluated again.
 
-    Each of at most ``rounds`` rounds evaluates a batch of candidates for them
-    (:func:`invalid_candidates`) and gives each its first candidate that passed
-    (:func:`adopt_candidates`); once every one has one, or the rounds are spent, the population
-    itself is evaluated again (a candidate's result in another slot, or under another
-    perturbed world, may differ by round-off), and what that finds starts another round. All
-    through the one compiled step, whose variation the candidates' rounds discard.
+    At most ``evaluations`` evaluations follow the first, of two kinds: a batch of candidates
+    for the v_nan individuals (:func:`invalid_candidates`), each individual taking its first
+    candidate that passed (:func:`adopt_candidates`); and, once every one has one or only one
+    evaluation is left, the population again (a candidate's result in another slot may
+    differ: on the GPU each re-evaluation found new ones), whose v_nan individuals start the
+    next batch. The population's is always the last, so 1 allows none (config rejects it).
+    All through the one compiled step, whose variation the candidates' batches discard.
     The check without physics (:func:`feasible_population`) is exact for controller 1 only
     (over the whole stage; v_nan counts until a fall): controller 2's programs read the
     sensors, which it can only hold at a standing robot's.
+    ``on_evaluation(kind, done, still_v_nan int[R, C])`` is called after each one, ``kind``
+    "candidates" or "population" (progress: one evaluation of a full-size run takes seconds).
     Returns the step of the population kept, its metrics, and ``init`` with the invalid_*
     figures. A Python loop over compiled steps, once per run (not jitted)."""
     random = jnp.arange(cfg.population) >= n_seeds
@@ -547,23 +551,29 @@ def first_generation(
     new, metrics, bad = run(state)
     before = share(bad)
     redrawn = jnp.zeros(state.programs.ops.shape[:2], jnp.int32)
-    evaluations = r = 0
-    stale = False  # individuals adopted since the population's last evaluation
-    while r < rounds and bool(jnp.any(bad)):
-        cand, target = _candidates_jit(state, bad, n_seeds, cfg, feasible_fn, jnp.int32(r))
-        tried, _ = jit_step(cand, evaluate_fn, cfg, step_feasibility)
-        state, n, bad = _adopt_jit(state, cand.programs, target, tried.parents.invalid, bad)
-        redrawn, r, evaluations = redrawn + n, r + 1, evaluations + 1
-        stale = stale or bool(jnp.any(n > 0))
-        if stale and (r == rounds or not bool(jnp.any(bad))):
+    done, stale = 0, False  # stale: individuals adopted since the population's last evaluation
+    while done < evaluations:
+        any_bad, last = bool(jnp.any(bad)), done == evaluations - 1
+        if stale and (last or not any_bad):
             new, metrics, bad = run(state)
-            evaluations, stale = evaluations + 1, False
+            kind, stale = "population", False
+        elif any_bad and not last:
+            cand, target = _candidates_jit(state, bad, n_seeds, cfg, feasible_fn, jnp.int32(done))
+            tried, _ = jit_step(cand, evaluate_fn, cfg, step_feasibility)
+            state, n, bad = _adopt_jit(state, cand.programs, target, tried.parents.invalid, bad)
+            redrawn, kind = redrawn + n, "candidates"
+            stale = stale or bool(jnp.any(n > 0))
+        else:
+            break
+        done += 1
+        if on_evaluation is not None:
+            on_evaluation(kind, done, np.asarray(jnp.sum(bad, axis=-1)))
     stats = dataclasses.replace(
         init,
         invalid_before=np.asarray(before),
         invalid=np.asarray(share(bad)),
         invalid_redrawn=np.asarray(redrawn),
-        invalid_rounds=np.full(redrawn.shape, evaluations, np.int32),
+        invalid_rounds=np.full(redrawn.shape, done, np.int32),
     )
     return new, metrics, stats
 
