@@ -219,9 +219,10 @@ def budget_stop(budget_s: float | None, spent_s: float, recent_s: Sequence[float
     """Whether to stop before the next generation: it would end past ``budget_s``.
 
     ``spent_s`` is the command's time so far (compile included), ``recent_s`` the wall times
-    of its generations so far, newest last; the next is estimated as the slowest of the last 3
-    (generation times drift as programs grow). Never stops before a first generation, so every
-    command makes progress however small the budget.
+    of its generations so far, newest last (generation 0's divided by its evaluations, as
+    its v_nan rule may evaluate it several times); the next is estimated as the slowest of the
+    last 3 (generation times drift as programs grow). Never stops before a first generation,
+    so every command makes progress however small the budget.
     """
     if budget_s is None or not recent_s:
         return False
@@ -359,6 +360,7 @@ def generations(
             )
             break
         t0 = time.perf_counter()
+        evaluations = 1  # of the population's size: what one generation's time is made of
         if g == 0 and begun.init_stats is not None and cfg.init_invalid_redraws > 0:
             state, metrics, logs.init = evolve.first_generation(
                 state, evaluate_fn, ec, cfg.n_seeds, cfg.init_invalid_redraws,
@@ -369,11 +371,12 @@ def generations(
                 ),
             )  # fmt: skip
             print(invalid_line(cfg, logs.init), flush=True)
+            evaluations += int(np.max(logs.init.invalid_rounds))
         else:
             state, metrics = evolve.jit_step(state, evaluate_fn, ec, step_feasibility)
         jax.block_until_ready(state)
         dt_s = time.perf_counter() - t0
-        times.append(dt_s)
+        times.append(dt_s / evaluations)  # per generation of one evaluation, for the ETA
         eps = n_eval / dt_s
         logs.generation(metrics, dt_s, eps)
         elapsed = begun.elapsed_s + time.perf_counter() - t_begin
@@ -383,7 +386,7 @@ def generations(
             line += f" ({compile_note} before this generation)"
         print(line, flush=True)
         checkpoints.after(g + 1, state, elapsed)
-        laps.append(time.perf_counter() - t0)
+        laps.append((time.perf_counter() - t0) / evaluations)  # the budget's estimate, likewise
     return state, compile_note
 
 
