@@ -131,11 +131,19 @@ def video_jobs(
     return out
 
 
+def mjx_videos_of(best: Sequence[int], each_run: bool, mjx: bool) -> Sequence[int] | None:
+    """:func:`video_jobs`'s ``chosen``: the solutions whose MJX replays get videos (None: all,
+    ``video_each_run``; none without ``video_mjx``), ``best`` each controller's best."""
+    if not mjx:
+        return []
+    return None if each_run else best
+
+
 def video_section(
-    jobs: Sequence[tuple[str, vid.VideoJob]], out: Path, say: Say | None = None
+    jobs: Sequence[tuple[str, vid.VideoJob]], out: Path, say: Say | None = None, mjx: bool = True
 ) -> list[str]:
     """Render the videos (a progress line each to ``say``); the markdown that embeds their
-    GIFs (or says why there are none)."""
+    GIFs (or says why there are none). ``mjx``: whether the MJX replays' videos are among them."""
     if not jobs:
         return ["No videos: nothing to replay."]
     try:
@@ -144,10 +152,14 @@ def video_section(
         return [f"Video: skipped ({e})."]
     except (RuntimeError, OSError, ValueError) as e:  # the replays' report is not lost to it
         return [f"Video: failed ({one_line(e)}); the rest of the report stands."]
+    which = (
+        "MJX, and the best in MuJoCo C at the accurate settings"
+        if mjx
+        else "the best in MuJoCo C at the accurate settings only: video_mjx=false"
+    )
     md = [
-        f"Rendered from the replays' joint positions (MJX, and the best in MuJoCo C at the "
-        f"accurate settings) with MUJOCO_GL={backend}; the camera tracks the torso, the terrain "
-        "is drawn as a heightfield (contact unchanged).",
+        f"Rendered from the replays' joint positions ({which}) with MUJOCO_GL={backend}; the "
+        "camera tracks the torso, the terrain is drawn as a heightfield (contact unchanged).",
         "",
     ]
     for caption, j in jobs:
@@ -742,6 +754,7 @@ def build_report(
     reference: bool = True,
     video: bool = True,
     video_each_run: bool = False,
+    video_mjx: bool = True,
     training_layout: bool | None = None,
     run: Run | None = None,
 ) -> Path:
@@ -799,10 +812,10 @@ def build_report(
             out / "video",
             1.0 / cfg.sim.cpg.control_dt,
             accurate,
-            chosen=None if video_each_run else best,
+            chosen=mjx_videos_of(best, video_each_run, video_mjx),
         )
         say(f"rendering {len(clips)} videos")
-        md += video_section(clips, out, say)
+        md += video_section(clips, out, say, mjx=video_mjx)
     else:
         md.append("Skipped (video=false).")
     md += ["", f"Report built in {time.perf_counter() - t0:.0f} s."]
@@ -842,6 +855,16 @@ class ReportOptions:
         },
     )
 
+    # The MJX replays' videos (each stage and the 80-s full slope) took most of an up-and-down
+    # report's 36 min of rendering on the 2-core CPU, and experiments/results commits only the
+    # MuJoCo C accurate GIFs.
+    video_mjx: bool = dataclasses.field(
+        default=True,
+        metadata={
+            "help": "also the videos of the MJX replays; false: only those of MuJoCo C at the "
+            "accurate settings (the ones experiments/results commits)"
+        },
+    )
     training_layout: bool | None = dataclasses.field(
         default=None,
         metadata={

@@ -133,6 +133,12 @@ def test_a_video_ends_where_its_stage_ends(tmp_path) -> None:
     chosen = report.video_jobs(sols, two, two, tmp_path, 10.0, chosen=[1])
     assert [j.mp4.name for _, j in chosen] == ["run1_c1_s0_flat.mp4", "run1_c1_full_slope.mp4"]
     assert len(report.video_jobs(sols, two, two, tmp_path, 10.0)) == 4
+    # video_mjx=false: the MuJoCo C accurate videos alone, the ones experiments/results keeps
+    assert report.mjx_videos_of([1], each_run=False, mjx=True) == [1]
+    assert report.mjx_videos_of([1], each_run=True, mjx=True) is None
+    only_c = report.mjx_videos_of([1], each_run=True, mjx=False)
+    jobs = report.video_jobs(sols, two, two, tmp_path, 10.0, [(sol, ref)], chosen=only_c)
+    assert [j.gif.name for _, j in jobs] == ["run0_c1_s0_flat_c_accurate.gif"]
 
 
 def test_seed_comparison_warns_of_a_round_off_sized_seed_drift() -> None:

@@ -55,6 +55,9 @@ def test_renders_a_few_frames(tmp_path) -> None:
     assert frame.shape == (180, 240, 3) and frame.std() > 10  # not a blank image
     md = "\n".join(report.video_section([("seed on up", job)], tmp_path))
     assert "(a.mp4)" in md and "![seed on up](a.gif)" in md and f"MUJOCO_GL={backend}" in md
+    assert "(MJX, and the best" in md
+    md = "\n".join(report.video_section([("seed on up", job)], tmp_path, mjx=False))
+    assert "accurate settings only: video_mjx=false" in md
 
 
 def test_a_video_that_fails_leaves_the_report(tmp_path) -> None:
