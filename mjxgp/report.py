@@ -131,6 +131,23 @@ def video_jobs(
     return out
 
 
+def fittest_in_reference(
+    scenario: Scenario, every_best: Sequence[tuple[Solution, replay.Reference]]
+) -> list[tuple[Solution, replay.Reference]]:
+    """Per controller, the best whose MuJoCo C replay at the accurate settings scores highest
+    (eq. 8 there): the gait a claim judged in MuJoCo C leans on, which the training's fittest,
+    the one the videos show first, need not be (at flat_legs_issue11's generation 92 both of
+    those fell in MuJoCo C within 8 s)."""
+    if not every_best:
+        return []
+    fit = claims.outcomes_of_references(scenario, [ref for _, ref in every_best]).fitness
+    chosen = []
+    for c in sorted({s.controller for s, _ in every_best}):
+        mine = [i for i, (s, _) in enumerate(every_best) if s.controller == c]
+        chosen.append(every_best[max(mine, key=lambda i: fit[i])])
+    return chosen
+
+
 def mjx_videos_of(best: Sequence[int], each_run: bool, mjx: bool) -> Sequence[int] | None:
     """:func:`video_jobs`'s ``chosen``: the solutions whose MJX replays get videos (None: all,
     ``video_each_run``; none without ``video_mjx``), ``best`` each controller's best."""
@@ -805,13 +822,15 @@ def build_report(
     md += ["## Video", ""]
     if video:
         best = [i for i in map(rr.best, cfg.controllers) if i is not None]
+        shown = {s.label for s, _ in accurate}
+        also = [x for x in fittest_in_reference(scenario, every_best) if x[0].label not in shown]
         clips = video_jobs(
             run.solutions,
             rr.replay,
             full,
             out / "video",
             1.0 / cfg.sim.cpg.control_dt,
-            accurate,
+            [*accurate, *also],
             chosen=mjx_videos_of(best, video_each_run, video_mjx),
         )
         say(f"rendering {len(clips)} videos")

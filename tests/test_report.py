@@ -141,6 +141,25 @@ def test_a_video_ends_where_its_stage_ends(tmp_path) -> None:
     assert [j.gif.name for _, j in jobs] == ["run0_c1_s0_flat_c_accurate.gif"]
 
 
+def test_the_fittest_in_mujoco_c_of_each_controller_gets_a_video_too() -> None:
+    from mjxgp.sim import SCENARIOS
+
+    def ref(forward: float, fell: bool) -> SimpleNamespace:
+        fig = {"min_foot_separation_m": [0.07], "leg_contact_share": [0.0]}
+        fig["min_body_clearance_m"] = [0.02]
+        return SimpleNamespace(
+            forward=np.array([forward]), lateral=np.zeros(1), fell=np.array([fell]),
+            invalid=False, plausibility={k: np.array(v) for k, v in fig.items()},
+        )  # fmt: skip
+
+    sols = [SimpleNamespace(label=f"run{r} c{c}", controller=c) for c in (1, 2) for r in (0, 1)]
+    refs = [ref(1.0, True), ref(2.0, False), ref(1.0, False), ref(0.5, False)]
+    chosen = report.fittest_in_reference(SCENARIOS["flat"], list(zip(sols, refs, strict=True)))
+    # by eq. 8 in MuJoCo C, not by the training's order (run0 first in each controller)
+    assert [s.label for s, _ in chosen] == ["run1 c1", "run0 c2"]
+    assert report.fittest_in_reference(SCENARIOS["flat"], []) == []
+
+
 def test_seed_comparison_warns_of_a_round_off_sized_seed_drift() -> None:
     def section(seed_lateral: float) -> str:
         rp = SimpleNamespace(
