@@ -377,7 +377,7 @@ def generations(
         jax.block_until_ready(state)
         dt_s = time.perf_counter() - t0
         times.append(dt_s / evaluations)  # per generation of one evaluation, for the ETA
-        eps = n_eval / dt_s
+        eps = n_eval * evaluations / dt_s  # individuals simulated per second
         logs.generation(metrics, dt_s, eps)
         elapsed = begun.elapsed_s + time.perf_counter() - t_begin
         eta = float(np.mean(times[-5:])) * (cfg.generations - g - 1)
