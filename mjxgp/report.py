@@ -134,17 +134,19 @@ def video_jobs(
 def fittest_in_reference(
     scenario: Scenario, every_best: Sequence[tuple[Solution, replay.Reference]]
 ) -> list[tuple[Solution, replay.Reference]]:
-    """Per controller, the best whose MuJoCo C replay at the accurate settings scores highest
-    (eq. 8 there): the gait a claim judged in MuJoCo C leans on, which the training's fittest,
-    the one the videos show first, need not be (at flat_legs_issue11's generation 92 both of
-    those fell in MuJoCo C within 8 s)."""
+    """Per controller, the best whose MuJoCo C replay at the accurate settings completes its
+    stages as a real robot could and scores highest (eq. 8 there; failing that, the highest
+    score): the gait a claim judged in MuJoCo C leans on, which the training's fittest, the one
+    the videos show first, need not be (at flat_legs_issue11's generation 92 both of those
+    fell in MuJoCo C within 8 s)."""
     if not every_best:
         return []
-    fit = claims.outcomes_of_references(scenario, [ref for _, ref in every_best]).fitness
+    got = claims.outcomes_of_references(scenario, [ref for _, ref in every_best])
+    fit, complete = got.fitness, got.complete
     chosen = []
     for c in sorted({s.controller for s, _ in every_best}):
         mine = [i for i, (s, _) in enumerate(every_best) if s.controller == c]
-        chosen.append(every_best[max(mine, key=lambda i: fit[i])])
+        chosen.append(every_best[max(mine, key=lambda i: (bool(complete[i]), fit[i]))])
     return chosen
 
 

@@ -144,8 +144,8 @@ def test_a_video_ends_where_its_stage_ends(tmp_path) -> None:
 def test_the_fittest_in_mujoco_c_of_each_controller_gets_a_video_too() -> None:
     from mjxgp.sim import SCENARIOS
 
-    def ref(forward: float, fell: bool) -> SimpleNamespace:
-        fig = {"min_foot_separation_m": [0.07], "leg_contact_share": [0.0]}
+    def ref(forward: float, fell: bool, touching: float = 0.0) -> SimpleNamespace:
+        fig = {"min_foot_separation_m": [0.07], "leg_contact_share": [touching]}
         fig["min_body_clearance_m"] = [0.02]
         return SimpleNamespace(
             forward=np.array([forward]), lateral=np.zeros(1), fell=np.array([fell]),
@@ -157,6 +157,10 @@ def test_the_fittest_in_mujoco_c_of_each_controller_gets_a_video_too() -> None:
     chosen = report.fittest_in_reference(SCENARIOS["flat"], list(zip(sols, refs, strict=True)))
     # by eq. 8 in MuJoCo C, not by the training's order (run0 first in each controller)
     assert [s.label for s, _ in chosen] == ["run1 c1", "run0 c2"]
+    # a gait no real robot could walk (legs touching) loses to a slower one that it could
+    refs[2] = ref(1.0, False, touching=0.1)
+    chosen = report.fittest_in_reference(SCENARIOS["flat"], list(zip(sols, refs, strict=True)))
+    assert [s.label for s, _ in chosen] == ["run1 c1", "run1 c2"]
     assert report.fittest_in_reference(SCENARIOS["flat"], []) == []
 
 
