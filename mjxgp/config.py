@@ -252,6 +252,12 @@ def before_leg_contact_rule(tree: dict[str, Any]) -> dict[str, Any]:
     return _sim_setting_then(tree, "leg_contact_falls", False)
 
 
+def before_capsule_feet(tree: dict[str, Any]) -> dict[str, Any]:
+    """A stored config tree from before ``sim.capsule_feet`` existed: the feet's leg-leg
+    contacts were on the foot boxes, so such a run resumes and replays on them."""
+    return _sim_setting_then(tree, "capsule_feet", False)
+
+
 def stored_meaning(tree: dict[str, Any]) -> dict[str, Any]:
     """A stored config tree with the defaults of when it was written, where today's differ."""
     for then in (
@@ -260,6 +266,7 @@ def stored_meaning(tree: dict[str, Any]) -> dict[str, Any]:
         before_invalid_redraws,
         before_nan_while_live,
         before_leg_contact_rule,
+        before_capsule_feet,
     ):
         tree = then(tree)
     return tree

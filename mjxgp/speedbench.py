@@ -413,6 +413,10 @@ STAGES: Mapping[str, str] = {
     "sensor_vel": "sensors",
     "sensor_acc": "sensors",
 }
+# A trace under XLA's command buffers (on by default on the GPU) shows each captured graph of
+# kernels as one event named command_buffer_N, which no stage owns: profile with
+# XLA_FLAGS=--xla_gpu_enable_command_buffer= to see the kernels themselves.
+COMMAND_BUFFER = "command buffers"
 NOT_KERNELS = {
     "parameter",
     "constant",
@@ -599,6 +603,16 @@ def kernel_census(text: str) -> dict[str, Any]:
     return {"kernels": total, "longest_chain": chain, "by_stage": by_stage, "stage_map": stage_map}
 
 
+def kernel_stage(op: str, stage_map: Mapping[str, str]) -> str:
+    """The stage of a traced device kernel whose HLO op is `op` (kernel_census's stage_map;
+    kernel names may spell the instruction's ".N" as "_N"); COMMAND_BUFFER for a captured
+    graph of kernels, "other" for an op the map lacks."""
+    if op.startswith("command_buffer"):
+        return COMMAND_BUFFER
+    alt = re.sub(r"_(\d+)$", r".\1", op)
+    return stage_map.get(op) or stage_map.get(alt) or "other"
+
+
 def device_kernel_times(trace_dir: str, stage_map: Mapping[str, str]) -> dict[str, Any] | None:
     """Device kernels of a jax.profiler trace (GPU planes): count, summed time and time by
     stage (joined on the event's hlo_op stat, else its name). None where the trace holds no
@@ -625,9 +639,8 @@ def device_kernel_times(trace_dir: str, stage_map: Mapping[str, str]) -> dict[st
     by_stage: dict[str, float] = {}
     by_name: dict[str, float] = {}
 
-    def stage(op: str) -> str:  # kernel names may spell the instruction's ".N" as "_N"
-        alt = re.sub(r"_(\d+)$", r".\1", op)
-        return stage_map.get(op) or stage_map.get(alt) or "other"
+    def stage(op: str) -> str:
+        return kernel_stage(op, stage_map)
 
     for op, _, dur in kernels:
         s = stage(op)
@@ -984,11 +997,13 @@ def profile_lines(r: dict[str, Any]) -> list[str]:
         lines.append(f"    device trace: {dev.get('error', 'none')}")
     else:
         lines.append("    device trace: no device kernels recorded (CPU)")
-    stages = sorted(r["kernels_by_stage"], key=lambda s: -dev.get("by_stage_ns", {}).get(s, 0))
+    traced = dev.get("by_stage_ns", {})
+    stages = sorted({**r["kernels_by_stage"], **traced}, key=lambda s: -traced.get(s, 0))
     for s in stages:
-        t = dev.get("by_stage_ns", {}).get(s)
+        t = traced.get(s)
         ms = f"{t / 1e6:8.3f} ms" if t is not None else "       -"
-        lines.append(f"    {s:<18} {r['kernels_by_stage'][s]:>5} kernels {ms}")
+        count = r["kernels_by_stage"].get(s)
+        lines.append(f"    {s:<18} {'-' if count is None else count:>5} kernels {ms}")
     for t in dev.get("top", [])[:5]:
         lines.append(f"    top kernel {t['op']:<40} {t['stage']:<14} {t['ns'] / 1e3:8.1f} us")
     return lines

@@ -219,6 +219,10 @@ def test_a_config_from_before_shared_copies_resumes_without_them() -> None:
     del tree["sim"]["leg_contact_falls"]  # a run from before touching legs ended a stage
     assert not C.from_dict(C.stored_meaning(tree)).sim.leg_contact_falls
     assert C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).sim.leg_contact_falls
+    tree = C.to_dict(SMOKE)
+    del tree["sim"]["capsule_feet"]  # a run from before the feet's contacts were on capsules
+    assert not C.from_dict(C.stored_meaning(tree)).sim.capsule_feet
+    assert C.from_dict(C.stored_meaning(C.to_dict(SMOKE))).sim.capsule_feet
 
 
 def test_generation_zero_is_redrawn_until_feasible() -> None:

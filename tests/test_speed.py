@@ -73,6 +73,35 @@ def test_kernel_census_counts_loop_trips_and_chains():
     assert sum(six["by_stage"].values()) == six["kernels"]
 
 
+def test_traced_kernels_take_their_stage_from_the_census_and_graphs_take_none():
+    stage_map = {"fusion.12": "solver", "loop_add_fusion": "collision"}
+    assert speedbench.kernel_stage("fusion.12", stage_map) == "solver"
+    assert speedbench.kernel_stage("fusion_12", stage_map) == "solver"  # ".N" spelled "_N"
+    assert speedbench.kernel_stage("loop_add_fusion", stage_map) == "collision"
+    assert speedbench.kernel_stage("fusion.13", stage_map) == "other"
+    assert speedbench.kernel_stage("command_buffer_138", stage_map) == speedbench.COMMAND_BUFFER
+    row = {
+        "lever": "default",
+        "nv": 18,
+        "ncon": 20,
+        "nefc": 68,
+        "worlds": 500,
+        "step_ms": 0.6,
+        "kernels": 3,
+        "longest_chain": 2,
+        "kernels_by_stage": {"solver": 3},
+        "device": {
+            "kernels": 2,
+            "busy_ns": 3e5,
+            "span_ns": 4e5,
+            "top": [],
+            "by_stage_ns": {speedbench.COMMAND_BUFFER: 2e5, "solver": 1e5},
+        },
+    }
+    lines = speedbench.profile_lines(row)
+    assert any(speedbench.COMMAND_BUFFER in ln and "0.200 ms" in ln for ln in lines)
+
+
 def test_adopted_defaults_walk_the_seed_gait_like_the_servo_held_robot():
     """The defaults (welded arms, 3 line-search steps) in MuJoCo C against the robot as built
     (servo-held arms) at accurate settings; tests/test_sim_rollout.py walks the defaults in

@@ -7,7 +7,8 @@
 # table of everything is printed last. Parts run in order of importance (the GPU fidelity check
 # comes after the timings: the levers' CPU fidelity verdicts are in BENCHMARKS.md) and are
 # skipped when BUDGET_S would be exceeded. PARTS picks a subset (default, in this order:
-# levers capsule_feet profile throughput levers_16k fidelity xla_flags), so the work can be
+# levers capsule_feet profile throughput levers_16k fidelity xla_flags; profile_cb only when
+# named), so the work can be
 # split over short calls: a call that the device pool takes back returns nothing, and a short
 # one loses less. More parts are run only when named: finished_worlds (and finished_worlds_4k),
 # the cost of stopping finished worlds; offspring, the cost of training's offspring_redraws.
@@ -32,7 +33,7 @@ else
     --xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL)
 fi
 LEVERS=${LEVERS:-[fixed_arms,cg,ls3,sensors_once,default]}
-DEFAULTS=fixed_arms+ls3+sensors_once  # "default" spelled as levers, to add one to it
+DEFAULTS=fixed_arms+ls3+sensors_once  # the defaults before capsule_feet, spelled as levers
 PARTS=" ${PARTS:-levers capsule_feet profile throughput levers_16k fidelity xla_flags} "
 wanted() { [[ $PARTS == *" $1 "* ]]; }  # wanted PART: PART is one of PARTS
 POPULATION=experiments/results/flat_h200_issue10/run
@@ -54,10 +55,16 @@ part() {  # part NAME LIMIT_S ESTIMATE_S ARGS...: one bench run, skipped if the 
 
 part levers 200 60 parts=[levers] levers="$LEVERS" lever_worlds="$W2" lever_c_worlds="$CW" \
   physics_steps=$STEPS repeats=$REP
-# the contact-set lever (sim.capsule_feet, BENCHMARKS.md) on top of the defaults
-part capsule_feet 200 100 parts=[levers] levers=[default,$DEFAULTS+capsule_feet] \
+# the contact-set lever (sim.capsule_feet, BENCHMARKS.md, a default since 2026-12-23): the
+# defaults with it and with the foot boxes
+part capsule_feet 200 100 parts=[levers] levers=[$DEFAULTS,default] \
   lever_worlds="$W23" lever_c_worlds="$CW" physics_steps=$STEPS repeats=$REP
-part profile 200 130 parts=[profile] levers=[default] profile_worlds="$PW" repeats=$REP
+# with XLA's command buffers off: under them (the default) the trace shows each captured graph
+# of kernels as one command_buffer_N event that no stage owns (H200, 2026-12-23: 92 % of the
+# device time). profile_cb keeps them on, the wall time of the default flags.
+XLA_FLAGS=--xla_gpu_enable_command_buffer= part profile 200 130 parts=[profile] levers=[default] \
+  profile_worlds="$PW" repeats=$REP
+part profile_cb 200 130 parts=[profile] levers=[default] profile_worlds="$PW" repeats=$REP
 part throughput 200 130 parts=[throughput] levers=[default] throughput_worlds="$TW" \
   physics_steps=$((STEPS / 2 + 1)) repeats=$REP
 part levers_16k 180 100 parts=[levers] levers="$LEVERS" lever_worlds="$W3" lever_c_worlds=[] \

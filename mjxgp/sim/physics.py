@@ -69,9 +69,11 @@ class SimConfig:
             "leg programs only): 18 DoF instead of 26"
         },
     )
-    # Off until its GPU time and fidelity are measured (BENCHMARKS.md, "The contact set").
+    # On since its GPU time was measured (H200, 2026-12-23: 0.87x the defaults' physics step at
+    # 500 worlds, 0.91x at 4000) and MJX's fidelity check passed (BENCHMARKS.md, "The contact
+    # set"). The accurate MuJoCo C reference keeps the foot box, the robot as built.
     capsule_feet: bool = dataclasses.field(
-        default=False,
+        default=True,
         metadata={
             "help": f"leg-leg contacts of each foot on {FOOT_CAPSULES} capsules inside its box "
             "instead of the box (one batched capsule-capsule test in MJX instead of box-box "
