@@ -91,7 +91,9 @@ def test_physics_variants_remove_what_issue_10_added() -> None:
     v = bench.physics_variants(SimConfig())
     assert list(v) == ["as_is", "no_pairs", "no_servo", "before"]
     pairs = {k: m.npair for k, m in v.items()}
-    assert pairs == {"as_is": 15, "no_pairs": 8, "no_servo": 15, "before": 8}
+    # the 8 sole spheres on the floor, and the leg pairs: 28 capsule-capsule with capsule feet
+    legs = 28 if SimConfig().capsule_feet else 7
+    assert pairs == {"as_is": 8 + legs, "no_pairs": 8, "no_servo": 8 + legs, "before": 8}
     hinge = v["as_is"].jnt_dofadr[v["as_is"].jnt_type == 3]
     for k, m in v.items():
         servo = k in ("as_is", "no_pairs")

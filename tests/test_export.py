@@ -306,8 +306,9 @@ def test_view_arguments_and_stepping(champ, smoke_run, tmp_path) -> None:
     )
     m = live.viewer_model(sc.terrains[0], champ.sim)
     assert m.nq == ref.qpos.shape[1] and m.ngeom > build_model(champ.sim).ngeom
-    caps = dataclasses.replace(champ.sim, capsule_feet=True)  # the viewer's contacts are the run's
-    assert live.viewer_model(sc.terrains[0], caps).npair == build_model(caps).npair > m.npair
+    # the viewer's contacts are the run's, capsule feet or foot boxes
+    other = dataclasses.replace(champ.sim, capsule_feet=not champ.sim.capsule_feet)
+    assert live.viewer_model(sc.terrains[0], other).npair == build_model(other).npair != m.npair
     qpos = _closed_loop(champ, live.champion_controller(champ), sc, model=m)
     assert np.array_equal(qpos, ref.qpos)
     assert not math.isnan(qpos[-1, 0])

@@ -363,8 +363,9 @@ def test_compacting_finished_worlds_changes_no_outcome(gp_programs, toy_physics)
         r = jax.device_get(compacting.on(scenario)(gp_programs))
         for f in ("fell", "invalid"):
             np.testing.assert_array_equal(getattr(r, f), getattr(full, f), err_msg=f)
-        for f in ("forward", "lateral", "fitness"):  # round-off: another batch size
-            np.testing.assert_allclose(getattr(r, f), getattr(full, f), atol=1e-6, err_msg=f)
+        for f in ("forward", "lateral", "fitness"):  # round-off: another batch size (up to
+            # 2e-6 m on the capsule-feet model, whose 36 pairs the toy physics sums)
+            np.testing.assert_allclose(getattr(r, f), getattr(full, f), atol=1e-5, err_msg=f)
         # live worlds before each period, from the full batch's record; capacities 48, 24, 0
         active = full.trajectory.active.reshape(-1, full.trajectory.active.shape[-1])
         live = [active.shape[0], *np.sum(active, axis=0)[:-1]]

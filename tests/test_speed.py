@@ -103,9 +103,9 @@ def test_traced_kernels_take_their_stage_from_the_census_and_graphs_take_none():
 
 
 def test_adopted_defaults_walk_the_seed_gait_like_the_servo_held_robot():
-    """The defaults (welded arms, 3 line-search steps) in MuJoCo C against the robot as built
-    (servo-held arms) at accurate settings; tests/test_sim_rollout.py walks the defaults in
-    MJX and checks MJX against MuJoCo C."""
+    """The defaults (welded arms, 3 line-search steps, capsule feet) in MuJoCo C against the
+    robot as built (servo-held arms, foot boxes) at accurate settings;
+    tests/test_sim_rollout.py walks the defaults in MJX and checks MJX against MuJoCo C."""
     from mjxgp.bench import BenchConfig
     from mjxgp.sim import SCENARIOS
     from mjxgp.sim.reference import simulate_stage
@@ -115,6 +115,7 @@ def test_adopted_defaults_walk_the_seed_gait_like_the_servo_held_robot():
     assert not ref_sim.fixed_arms and ref_sim.solver == "newton"
     accurate = simulate_stage(gait.gait_rhs, gait.hand_tuned(), SCENARIOS["flat"], 0, ref_sim)
     assert SimConfig().fixed_arms and build_model(SimConfig()).opt.ls_iterations == 3
+    assert SimConfig().capsule_feet and not ref_sim.capsule_feet  # the box is the robot as built
     assert not fast.fell and not accurate.fell and fast.forward >= 0.3
     assert abs(fast.forward - accurate.forward) < 0.15 * accurate.forward
     assert abs(fast.lateral - accurate.lateral) < 0.05

@@ -19,10 +19,12 @@ def install(set_attr: Callable[[Any, str, Any], None]) -> None:
     controls give NaN states. Evaluators built inside such a test must not be used outside
     it."""
     import jax.numpy as jnp
+    import mujoco
     import numpy as np
     from mujoco import mjx
 
     def toy_step(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        ground = np.asarray(m.geom_type)[np.asarray(m.pair_geom2)] == mujoco.mjtGeom.mjGEOM_PLANE
         w, x, y, z = d.mocap_quat.T
         setting = (
             jnp.sum(m.body_mass)
@@ -30,7 +32,7 @@ def install(set_attr: Callable[[Any, str, Any], None]) -> None:
             + jnp.sum(m.dof_armature)
             + jnp.sum(m.dof_frictionloss)
             + 0.01 * jnp.sum(m.actuator_gainprm[:, 0])
-            + jnp.sum(m.pair_friction[:, 0])
+            + jnp.sum(m.pair_friction[ground, 0])  # randomised; the leg pairs vary by model
             + jnp.sum(d.mocap_pos[:, 2])  # the ground planes under the robot, as placed:
             + jnp.sum(2 * (x * z - w * y) + 2 * (y * z + w * x) + 1 - 2 * (x * x + y * y))
         )  # (their height, and the third row of their rotation matrix)

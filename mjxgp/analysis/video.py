@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 
 from mjxgp.sim.model import (
+    DEFAULT_CAPSULE_FEET,
     DEFAULT_FIXED_ARMS,
     FOOT_SPHERES,
     MODEL_PATH,
@@ -87,7 +88,7 @@ def visual_spec(
     ground_h: np.ndarray,
     path: Path = MODEL_PATH,
     fixed_arms: bool = DEFAULT_FIXED_ARMS,
-    capsule_feet: bool = False,
+    capsule_feet: bool = DEFAULT_CAPSULE_FEET,
 ):
     """mujoco.MjSpec of the robot model (arms welded if ``fixed_arms``: sim.fixed_arms; the
     feet's leg-leg contacts on hidden capsules if ``capsule_feet``) with the drawn terrain

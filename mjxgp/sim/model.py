@@ -39,6 +39,9 @@ LEG_GEOMS: tuple[str, ...] = ("thigh", "shank", "foot")
 # nothing of the other leg passes through a foot; MJX tests every capsule-capsule pair in one
 # batched call, where the box costs a box-box and two capsule-box tests (BENCHMARKS.md).
 FOOT_CAPSULES = 4
+# sim.capsule_feet's default since 2026-12-23, when the GPU timed it (BENCHMARKS.md, "The
+# contact set"); the accurate MuJoCo C reference keeps the box, the robot as built.
+DEFAULT_CAPSULE_FEET = True
 # The joints the paper's programs never drive: the head and the arms, held by their servos at
 # 0 rad (the actuators' ctrl stays 0). sim.fixed_arms welds them there (weld_arms); the
 # default since issue 16, where welded arms passed the fidelity check against the servo-held

@@ -18,6 +18,7 @@ import numpy as np
 
 from mjxgp.sim.cpg import CPGConfig, initial_z, leg_targets
 from mjxgp.sim.model import (
+    DEFAULT_CAPSULE_FEET,
     DEFAULT_FIXED_ARMS,
     FOOT_CAPSULES,
     RobotIndex,
@@ -71,9 +72,9 @@ class SimConfig:
     )
     # On since its GPU time was measured (H200, 2026-12-23: 0.87x the defaults' physics step at
     # 500 worlds, 0.91x at 4000) and MJX's fidelity check passed (BENCHMARKS.md, "The contact
-    # set"). The accurate MuJoCo C reference keeps the foot box, the robot as built.
+    # set").
     capsule_feet: bool = dataclasses.field(
-        default=True,
+        default=DEFAULT_CAPSULE_FEET,
         metadata={
             "help": f"leg-leg contacts of each foot on {FOOT_CAPSULES} capsules inside its box "
             "instead of the box (one batched capsule-capsule test in MJX instead of box-box "
