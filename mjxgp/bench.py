@@ -127,8 +127,16 @@ class BenchConfig:
         default="",
         metadata={
             "help": "instead of the seeds and random individuals: a run folder (its newest "
-            "checkpoint's population) or a best.jsonl (every generation's best); first run, "
-            "controller 1"
+            "checkpoint's population) or a best.jsonl (every generation's best), of the first "
+            "run; or a summary.json (every run's best: the champions); of controller "
+            "population_controller"
+        },
+    )
+    population_controller: int = dataclasses.field(
+        default=1,
+        metadata={
+            "help": "population_from: whose individuals, controller 1 (open loop) or 2 (with "
+            "sensor feedback)"
         },
     )
     transfer: RobustConfig = dataclasses.field(
@@ -233,6 +241,11 @@ class BenchConfig:
             raise ValueError(f"transfer_seed must be in [0, 2**32), got {self.transfer_seed}")
         if not self.transfer.enabled:
             raise ValueError("transfer.enabled: the transfer worlds are perturbed ones")
+        if self.population_controller not in (1, 2):
+            raise ValueError(
+                f"population_controller: {self.population_controller} not valid; choices: 1 "
+                "(open loop), 2 (feedback)"
+            )
         bad = set(self.parts) - set(PARTS)
         if bad:
             raise ValueError(f"parts: unknown {sorted(bad)}; choices: {list(PARTS)}")
@@ -241,7 +254,8 @@ class BenchConfig:
 
 def population(cfg: BenchConfig) -> Any:
     """Controller-1 population as the main job makes it: the seeds, then ramped half-and-half;
-    or the first `cfg.population` individuals of a run (`population_from`, see run_population).
+    or the first `cfg.population` individuals of a run (`population_from` and
+    `population_controller`, see run_population).
     """
     if cfg.population_from:
         progs = run_population(cfg)
@@ -275,37 +289,41 @@ def evolved_mismatch(run_cfg: Any, cfg: BenchConfig) -> str | None:
 
 
 def run_population(cfg: BenchConfig) -> Any:
-    """Programs[population, 4, L] from `cfg.population_from`, controller 1 of the first run:
-    a run folder gives the population of its newest checkpoint; a run's best.jsonl gives the
-    best individual of every generation (the controllers selection kept), parsed from their
-    infix text."""
+    """Programs[population, 4, L] from `cfg.population_from`, of controller
+    `cfg.population_controller`: a run folder gives the population of its newest checkpoint
+    and a run's best.jsonl the best individual of every generation, both of the first run; a
+    summary.json gives every run's best (the champions). Texts are parsed from their infix."""
     from mjxgp.runfolder import load_config, read_jsonl, restore, warn
 
     src = Path(cfg.population_from)
-    folder = src.parent if src.suffix == ".jsonl" else src
-    # a run folder must have its config.json (load_config names what is wrong); a best.jsonl may
-    # lie alone
+    c = cfg.population_controller
+    folder = src.parent if src.suffix in (".json", ".jsonl") else src
+    # a run folder must have its config.json (load_config names what is wrong); a best.jsonl or
+    # summary.json may lie alone
     run_cfg = (
         load_config(folder)
-        if src.suffix != ".jsonl" or (folder / "config.json").is_file()
+        if src.suffix not in (".json", ".jsonl") or (folder / "config.json").is_file()
         else None
     )
     if run_cfg is not None and (note := evolved_mismatch(run_cfg, cfg)):
         warn(f"population_from: {note}")
-    if src.suffix == ".jsonl":
-        best = [b for b in read_jsonl(src) if b["controller"] == 1]
+    if src.suffix in (".json", ".jsonl"):
+        if src.suffix == ".jsonl":
+            best = [b for b in read_jsonl(src) if b["controller"] == c]
+        else:
+            best = [b for b in json.loads(src.read_text()).get("best", []) if b["controller"] == c]
         if not best:
-            raise ValueError(f"population_from: {src} holds no controller-1 individual")
+            raise ValueError(f"population_from: {src} holds no controller-{c} individual")
         first = min(b["run"] for b in best)
-        texts = [b["infix"] for b in best if b["run"] == first]
-        progs = parse_population(texts, cfg.gp, sensors=False)
+        texts = [b["infix"] for b in best if src.suffix == ".json" or b["run"] == first]
+        progs = parse_population(texts, cfg.gp, sensors=c == 2)
     else:
-        if 1 not in run_cfg.controllers:
-            raise ValueError(f"population_from: {src} evolved no controller 1 (open loop)")
+        if c not in run_cfg.controllers:
+            raise ValueError(f"population_from: {src} evolved no controller {c}")
         got = restore(src, run_cfg)
         if got is None:
             raise ValueError(f"population_from: {src} has no usable checkpoint")
-        ci = run_cfg.controllers.index(1)
+        ci = run_cfg.controllers.index(c)
         progs = Programs(*(jnp.asarray(got[0]["programs"][k][0, ci]) for k in ("ops", "consts")))
     if progs.ops.shape[-1] != cfg.gp.length:
         raise ValueError(
@@ -1069,7 +1087,9 @@ def main(cfg: BenchConfig) -> int:
         raise ConfigError(f"out: cannot write {out}: {why}")
     src = cfg.population_from
     if src and not Path(src).exists():
-        raise ConfigError(f"population_from: {src} not found (a run folder or best.jsonl)")
+        raise ConfigError(
+            f"population_from: {src} not found (a run folder, best.jsonl or summary.json)"
+        )
     res = run(cfg)
     out.parent.mkdir(parents=True, exist_ok=True)
     fsio.atomic_write_text(out, json.dumps(res, indent=2, default=str))

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mjxgp import bench, runfolder
+from mjxgp.gp import parse_population
 from mjxgp.sim import SimConfig
 from mjxgp.sim.cpg import CPGConfig
 
@@ -22,6 +23,8 @@ def test_bad_settings_are_named(capsys) -> None:
         bench.population(cfg)
     assert bench.main(["population_from=/nonexistent/run"]) == 2  # before any benchmark
     assert "population_from" in capsys.readouterr().err
+    assert bench.main(["population_controller=3"]) == 2
+    assert "population_controller: 3 not valid" in capsys.readouterr().err
 
 
 def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
@@ -50,6 +53,33 @@ def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
         bench.BenchConfig(population=3, population_from=str(smoke_run / "best.jsonl"))
     )
     assert best.ops.shape == (3, 4, cfg.gp.length)
+    # controller 2's: every run's best from summary.json (the champions), parsed with the
+    # sensor terminals, and the first run's generation bests
+    summary = json.loads((smoke_run / "summary.json").read_text())
+    texts = [b["infix"] for b in summary["best"] if b["controller"] == 2]
+    champs = bench.population(
+        bench.BenchConfig(
+            population=2,
+            population_from=str(smoke_run / "summary.json"),
+            population_controller=2,
+            gp=run.gp,
+        )
+    )
+    np.testing.assert_array_equal(champs.ops, parse_population(texts, run.gp).ops)
+    with pytest.raises(ValueError, match="population: 3 > the 2 individuals"):
+        bench.population(
+            bench.BenchConfig(
+                population=3,
+                population_from=str(smoke_run / "summary.json"),
+                population_controller=2,
+            )
+        )
+    c2_best = bench.population(
+        bench.BenchConfig(
+            population=3, population_from=str(smoke_run / "best.jsonl"), population_controller=2
+        )
+    )
+    assert c2_best.ops.shape == (3, 4, cfg.gp.length)
 
     res = bench.run(cfg)["fidelity"]
     assert res["valid"] >= 1
