@@ -309,14 +309,16 @@ def run_population(cfg: BenchConfig) -> Any:
         warn(f"population_from: {note}")
     if src.suffix in (".json", ".jsonl"):
         if src.suffix == ".jsonl":
-            best = [b for b in read_jsonl(src) if b["controller"] == c]
+            rows = read_jsonl(src)
         else:
-            best = [b for b in json.loads(src.read_text()).get("best", []) if b["controller"] == c]
+            rows = json.loads(src.read_text()).get("best", [])
+        best = [b for b in rows if b["controller"] == c]
         if not best:
             raise ValueError(f"population_from: {src} holds no controller-{c} individual")
-        first = min(b["run"] for b in best)
-        texts = [b["infix"] for b in best if src.suffix == ".json" or b["run"] == first]
-        progs = parse_population(texts, cfg.gp, sensors=c == 2)
+        if src.suffix == ".jsonl":  # every generation's best, of the first run
+            first = min(b["run"] for b in best)
+            best = [b for b in best if b["run"] == first]
+        progs = parse_population([b["infix"] for b in best], cfg.gp, sensors=c == 2)
     else:
         if c not in run_cfg.controllers:
             raise ValueError(f"population_from: {src} evolved no controller {c}")

@@ -639,11 +639,8 @@ def device_kernel_times(trace_dir: str, stage_map: Mapping[str, str]) -> dict[st
     by_stage: dict[str, float] = {}
     by_name: dict[str, float] = {}
 
-    def stage(op: str) -> str:
-        return kernel_stage(op, stage_map)
-
     for op, _, dur in kernels:
-        s = stage(op)
+        s = kernel_stage(op, stage_map)
         by_stage[s] = by_stage.get(s, 0.0) + dur
         by_name[op] = by_name.get(op, 0.0) + dur
     start = min(k[1] for k in kernels)
@@ -654,7 +651,7 @@ def device_kernel_times(trace_dir: str, stage_map: Mapping[str, str]) -> dict[st
         "busy_ns": sum(k[2] for k in kernels),
         "span_ns": end - start,
         "by_stage_ns": by_stage,
-        "top": [{"op": n, "stage": stage(n), "ns": t} for n, t in top],
+        "top": [{"op": n, "stage": kernel_stage(n, stage_map), "ns": t} for n, t in top],
     }
 
 

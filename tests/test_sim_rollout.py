@@ -364,7 +364,8 @@ def test_compacting_finished_worlds_changes_no_outcome(gp_programs, toy_physics)
         for f in ("fell", "invalid"):
             np.testing.assert_array_equal(getattr(r, f), getattr(full, f), err_msg=f)
         for f in ("forward", "lateral", "fitness"):  # round-off: another batch size (up to
-            # 2e-6 m on the capsule-feet model, whose 36 pairs the toy physics sums)
+            # 1.3e-6 m in the toy world of the capsule-feet model, 2e-6 m before the toy read
+            # only the ground pairs' friction)
             np.testing.assert_allclose(getattr(r, f), getattr(full, f), atol=1e-5, err_msg=f)
         # live worlds before each period, from the full batch's record; capacities 48, 24, 0
         active = full.trajectory.active.reshape(-1, full.trajectory.active.shape[-1])
