@@ -134,6 +134,31 @@ def test_the_robust_comparison_table_reads_the_committed_pilot(seed: str) -> Non
         mod.table(folder, ["k8"])
 
 
+def test_the_full_size_flat_comparison_reads_back_and_draws(tmp_path: Path) -> None:
+    """The committed flat comparison (H100, 2026-12-23): its table is the one stored, and the
+    figure shows both runs; a run without its transfer is named instead of drawn."""
+    import shutil
+
+    from mjxgp.analysis.figures import save
+
+    root = SCRIPTS[0].parents[2]
+    mod = device_module("robust_compare_table")
+    folder = root / "experiments/results/robust_issue12_flat"
+    lines = mod.table(folder, ["paper", "k8"])
+    assert (folder / "summary.txt").read_text().splitlines() == lines
+    fig = mod.figure(folder, ["paper", "k8"])
+    walk, fwd, cost = fig.axes
+    assert [t.get_text() for t in walk.get_legend().get_texts()] == ["paper", "k8"]
+    assert len(walk.lines) == 2 and len(walk.lines[0].get_xdata()) == 20
+    assert [round(b.get_height(), 2) for b in cost.patches] == [5.83, 10.39]  # s/gen, medians
+    save(fig, tmp_path / "c.png")
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    bare = tmp_path / "bare"
+    shutil.copytree(folder / "paper", bare / "paper")
+    with pytest.raises(SystemExit, match="no transfer yet"):
+        mod.figure(bare, ["paper"])
+
+
 def test_the_carry_size_counts_tracked_files_and_carried_paths(tmp_path: Path) -> None:
     """carry_size.sh: tracked files plus the carried paths against 64 MiB; a call that would be
     refused for its size exits 1 (a sparse file stands in for the wheels)."""

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 12, item 4: the paper's single evaluation against sim.robust.k=8, evolved for the same
-# G generations at full size (population 500, one run of controller 1) on $EXP (flat, or
+# G generations (20: flat's two trainings fit one H100 call, 2026-12-23) at full size
+# (population 500, one run of controller 1) on $EXP (flat, or
 # EXP=updown), then the generation bests of each replayed in MuJoCo C at the accurate
 # reference (1 ms, converged Newton) under 8 held-out perturbed worlds and unperturbed
 # (`python -m mjxgp.bench parts=[transfer]`, on every CPU core), and a table comparing them
@@ -31,7 +32,7 @@ if [ "${SMOKE:-0}" = 1 ]; then  # tiny sizes: checks the commands, not the resul
   SIZE=(population=8 n_seeds=4 gp.tournament_size=4 scenario.duration_s=0.2 sim.cpg.ramp_s=0.1)
   TRANSFER=(horizon_s=0.2 transfer.k=2)
 else
-  G=${G:-30}; MIN_TRAIN_S=${MIN_TRAIN_S:-150}; TRANSFER_NEED_S=${TRANSFER_NEED_S:-240}
+  G=${G:-20}; MIN_TRAIN_S=${MIN_TRAIN_S:-150}; TRANSFER_NEED_S=${TRANSFER_NEED_S:-240}
   SIZE=()
   TRANSFER=(horizon_s=0)  # the scenario's stages, as evolved
 fi

@@ -2,9 +2,12 @@
 single evaluation, sim.robust.k=...) and each one's transfer_<name>.json from
 `python -m mjxgp.bench parts=[transfer]`.
 
-    python experiments/device/robust_compare_table.py runs/robust_issue12_flat paper k8
+    python experiments/device/robust_compare_table.py runs/robust_issue12_flat paper k8 \
+        [--figure runs/robust_issue12_flat/comparison.png]
 
-robust_compare_issue12.sh prints it last; it needs no GPU and reads only small files."""
+robust_compare_issue12.sh prints it last; it needs no GPU and reads only small files.
+``--figure PATH`` also draws it (`mjxgp.analysis.figures.transfer_comparison_figure`) once
+every named run has its transfer."""
 
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ import statistics
 import sys
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 from mjxgp.bench import transfer_figures
 from mjxgp.runfolder import read_jsonl, read_summary
@@ -82,7 +86,42 @@ def table(folder: Path, names: list[str]) -> list[str]:
     return lines
 
 
+def figure(folder: Path, names: list[str]) -> Any:
+    """The comparison's figure: each run's generation bests in the held-out worlds, and its
+    median seconds per generation (the card named in the title)."""
+    from mjxgp.analysis.figures import transfer_comparison_figure
+
+    runs, cards = [], set()
+    for name in names:
+        tf = folder / f"transfer_{name}.json"
+        if not tf.exists():
+            raise SystemExit(f"{tf}: no transfer yet, so no figure")
+        per = json.loads(tf.read_text())["transfer"]["per_individual"]
+        bests = [b for b in read_jsonl(folder / name / "best.jsonl") if b["controller"] == 1]
+        gens = [b["generation"] for b in bests[: len(per["walk_rate"])]]
+        metrics = read_jsonl(folder / name / "metrics.jsonl")
+        cards |= {m["device"] for m in metrics}
+        runs.append((name, gens, per, statistics.median(m["seconds"] for m in metrics)))
+    where = ", ".join(sorted(cards))
+    return transfer_comparison_figure(
+        runs, f"{folder.name}: generation bests in MuJoCo C at the accurate reference ({where})"
+    )
+
+
 if __name__ == "__main__":
-    if len(sys.argv) < 3:
+    args = sys.argv[1:]
+    out = None
+    if "--figure" in args:
+        at = args.index("--figure")
+        if at + 1 >= len(args):
+            raise SystemExit("--figure needs a PATH")
+        out = Path(args[at + 1])
+        del args[at : at + 2]
+    if len(args) < 2:
         raise SystemExit(__doc__)
-    print("\n".join(table(Path(sys.argv[1]), sys.argv[2:])))
+    print("\n".join(table(Path(args[0]), args[1:])))
+    if out is not None:
+        from mjxgp.analysis.figures import save
+
+        save(figure(Path(args[0]), args[1:]), out)
+        print(f"figure: {out}")

@@ -208,6 +208,44 @@ def fitness_figure(metrics: Sequence[dict[str, Any]], title: str) -> Figure:
     return fig
 
 
+def transfer_comparison_figure(
+    runs: Sequence[tuple[str, Sequence[int], dict[str, Any], float]], title: str
+) -> Figure:
+    """Issue 12's comparison: what robust evaluation buys in transfer and costs in speed.
+    runs: (label, the generation of each generation best, the transfer's ``per_individual``
+    record (`mjxgp.bench`'s transfer part: walk_rate f[n], median_forward_m f[n], forward_m
+    f[n, 1 + M] with the unperturbed world first), GPU seconds per generation). Left: the
+    share of the M held-out worlds each generation best walks; middle: its median forward
+    distance there (solid) and unperturbed (dotted); right: seconds per generation."""
+    fig, (walk, fwd, cost) = plt.subplots(
+        1, 3, figsize=(12, 3.8), gridspec_kw={"width_ratios": [2, 2, 1]}
+    )
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for (label, gens, per, _), col in zip(runs, colours, strict=False):
+        walk.plot(gens, 100 * np.asarray(per["walk_rate"]), "o-", color=col, ms=3, label=label)
+        fwd.plot(gens, per["median_forward_m"], "o-", color=col, ms=3, label=f"{label}, held-out")
+        unperturbed = np.asarray(per["forward_m"])[:, 0]
+        fwd.plot(gens, unperturbed, ":", color=col, label=f"{label}, unperturbed")
+    walk.set_ylabel("held-out worlds walked (%)")
+    walk.set_ylim(-5, 105)
+    fwd.set_ylabel("forward distance (m)")
+    for ax in (walk, fwd):
+        ax.set_xlabel("generation (its best individual)")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    labels = [r[0] for r in runs]
+    seconds = [r[3] for r in runs]
+    cost.bar(labels, seconds, color=colours[: len(runs)])
+    for x, sec in enumerate(seconds):
+        cost.annotate(f"{sec:.2f} s", (x, sec), ha="center", va="bottom", fontsize=8)
+    cost.set_ylabel("GPU seconds per generation")
+    cost.grid(alpha=0.3, axis="y")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def save(fig: Figure, path: Any) -> None:
     """Write ``fig`` as PNG (atomically, see :mod:`mjxgp.fsio`) and free it."""
     buf = io.BytesIO()
