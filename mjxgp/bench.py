@@ -30,6 +30,7 @@ import operator
 import os
 import platform
 import statistics
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
@@ -538,19 +539,33 @@ def _cpu_only() -> None:
     jax.config.update("jax_platforms", "cpu")
 
 
-def map_worlds(tasks: list[tuple], processes: int) -> list[tuple[float, float, bool]]:
+def map_worlds(
+    tasks: list[tuple], processes: int, say: Callable[[str], None] | None = None
+) -> list[tuple[float, float, bool]]:
     """transfer_world of every task, on `processes` worker processes (0: every core) or in
     this one for 1. Each world is simulated alone, so the result is the same either way.
-    MuJoCo C runs one world at a time with Python in the loop, so processes, not threads."""
+    MuJoCo C runs one world at a time with Python in the loop, so processes, not threads.
+    `say` gets a progress line about every tenth of the worlds (a transfer of a run's
+    generation bests takes minutes)."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
     workers = min(processes or os.cpu_count() or 1, len(tasks))
     if workers <= 1:
-        return [transfer_world(t) for t in tasks]
+        return list(_with_progress(map(transfer_world, tasks), len(tasks), say))
     ctx = get_context("spawn")  # a fork would copy this process's JAX runtime and threads
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_cpu_only) as pool:
-        return list(pool.map(transfer_world, tasks))
+        return list(_with_progress(pool.map(transfer_world, tasks), len(tasks), say))
+
+
+def _with_progress(results: Any, n: int, say: Callable[[str], None] | None) -> Any:
+    """The results as they come, with `say("k/n worlds, elapsed, ETA")` every tenth of n."""
+    t0, every = time.perf_counter(), max(1, n // 10)
+    for k, r in enumerate(results, 1):
+        yield r
+        if say and (k % every == 0 or k == n):
+            spent = time.perf_counter() - t0
+            say(f"{k}/{n} worlds, {cli.duration(spent)}, ETA {cli.duration(spent * (n - k) / k)}")
 
 
 def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str, Any]:
@@ -591,7 +606,11 @@ def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
     )
     fwd, lat = np.zeros(shape), np.zeros(shape)
     bad = np.zeros(shape, bool)
-    for at, got in zip(todo, map_worlds(tasks, cfg.c_threads), strict=True):
+
+    def say(line: str) -> None:
+        print(f"[bench] transfer: {line}", flush=True)
+
+    for at, got in zip(todo, map_worlds(tasks, cfg.c_threads, say), strict=True):
         fwd[at], lat[at], bad[at] = got
     fwd, lat, bad = fwd[same], lat[same], bad[same]  # a repeated program: its first's worlds
     walked = ~bad.any(-1)  # [n, M + 1]

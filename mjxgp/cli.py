@@ -23,6 +23,7 @@ import contextlib
 import dataclasses
 import difflib
 import functools
+import math
 import re
 import sys
 import textwrap
@@ -391,6 +392,15 @@ def parse_overrides(argv: Sequence[str], options: Any = None) -> dict[str, str]:
             raise ConfigError(f"expected key=value, got {arg!r} (--help lists the settings)")
         out[key] = value
     return out
+
+
+def duration(seconds: float) -> str:
+    """A progress line's time: ``1m02s``, ``2h05m09s``, ``?`` when not finite."""
+    if not math.isfinite(seconds):
+        return "?"
+    s = int(round(seconds))
+    h, rem = divmod(s, 3600)
+    return f"{h}h{rem // 60:02d}m{rem % 60:02d}s" if h else f"{rem // 60}m{rem % 60:02d}s"
 
 
 @dataclass(frozen=True)

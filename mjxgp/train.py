@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import signal
 import sys
 import time
@@ -72,14 +71,6 @@ def _feasibility(scenario: Any, sim: Any, gp_cfg: Any) -> Any:
 # --------------------------------------------------------------------------------------------
 
 
-def _fmt_time(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    s = int(round(s))
-    h, rem = divmod(s, 3600)
-    return f"{h}h{rem // 60:02d}m{rem % 60:02d}s" if h else f"{rem // 60}m{rem % 60:02d}s"
-
-
 def _redraw_parts(
     cfg: TrainConfig, shares: tuple, kind: str, what: str, rounds_are: str = "rounds"
 ) -> str:
@@ -117,7 +108,7 @@ def progress_line(cfg: TrainConfig, m: Any, g: int, elapsed: float, eta: float, 
     parts = [f"gen {g + 1}/{cfg.generations}"]
     for ci, c in enumerate(cfg.controllers):
         parts.append(f"c{c} best " + " ".join(f"{v:.3f}" for v in best[:, ci]))
-    parts.append(f"{_fmt_time(elapsed)}, ETA {_fmt_time(eta)}")
+    parts.append(f"{cli.duration(elapsed)}, ETA {cli.duration(eta)}")
     parts.append(f"{eps:.0f} eval/s")
     return " | ".join(parts)
 

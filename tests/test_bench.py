@@ -132,7 +132,7 @@ def test_physics_variants_remove_what_issue_10_added() -> None:
         assert m.opt.timestep == 0.004 and m.opt.iterations == 1
 
 
-def test_transfer_on_a_run_population(smoke_run, tmp_path) -> None:
+def test_transfer_on_a_run_population(smoke_run, tmp_path, capsys) -> None:
     """The transfer part replays a run's generation bests in MuJoCo C, unperturbed and in
     held-out perturbed worlds (here at the run's own settings, so it stays short)."""
     from mjxgp.sim.randomise import RobustConfig
@@ -164,8 +164,12 @@ def test_transfer_on_a_run_population(smoke_run, tmp_path) -> None:
     run_pop = bench.population(dataclasses.replace(cfg, population_from=str(smoke_run)))
     mixed = jax.tree.map(lambda a, b: np.stack([a[0], b[1], a[0]]), best, run_pop)
     assert not np.array_equal(mixed.ops[0], mixed.ops[1])
+    capsys.readouterr()
     again = bench.bench_transfer(dataclasses.replace(cfg, c_threads=1), mixed, 0.5)
     assert again["individuals"] == 3 and again["distinct"] == 2
+    shown = [ln for ln in capsys.readouterr().out.splitlines() if " worlds, " in ln]
+    assert len(shown) == 6 and shown[-1].startswith("[bench] transfer: 6/6 worlds, ")  # 2 x 3
+    assert "ETA 0m00s" in shown[-1]
     again_forward = again["per_individual"]["forward_m"]
     assert again_forward[0] == again_forward[2] == forward[0].tolist()
     other = bench.transfer_worlds(bench.BenchConfig(transfer_seed=2, sim=sim, reference=sim), 0.5)
@@ -205,7 +209,7 @@ def test_transfer_drift_is_taken_per_stage(smoke_run, monkeypatch) -> None:
     )  # fmt: skip
     drift = {0: 0.1, 1: -0.1}  # stage -> lateral (m)
     monkeypatch.setattr(
-        bench, "map_worlds", lambda tasks, _: [(0.5, drift[t[3]], False) for t in tasks]
+        bench, "map_worlds", lambda tasks, *_: [(0.5, drift[t[3]], False) for t in tasks]
     )
     t = bench.bench_transfer(cfg, bench.population(cfg), 0.5)
     per = t["per_individual"]

@@ -150,3 +150,11 @@ def test_entry_points_are_the_commands() -> None:
         module, _, func = target.partition(":")
         main = getattr(importlib.import_module(module), func)
         assert main.command.script == name
+
+
+def test_progress_durations_read_as_minutes_and_hours() -> None:
+    from mjxgp.cli import duration
+
+    assert duration(0.4) == "0m00s" and duration(62) == "1m02s"
+    assert duration(7509) == "2h05m09s"
+    assert duration(float("inf")) == duration(float("nan")) == "?"
