@@ -98,6 +98,8 @@ tar czf "$OUT/robust_issue12_$EXP.tar.gz" -C runs "robust_issue12_$EXP"
 pack_jax_cache  # carried next time as .jaxcache, it saves the recompiles
 
 echo "=== summary (${SECONDS}s)"
-"$PY" experiments/device/robust_compare_table.py "$DIR" "${NAMES[@]}"
+figure=()  # the figure once both transfers are in, straight to $OUT
+[ "$status" = 0 ] && figure=(--figure "$OUT/comparison.png")
+"$PY" experiments/device/robust_compare_table.py "$DIR" "${NAMES[@]}" "${figure[@]}"
 case $status in 0) echo "finished" ;; 75) echo "work left: call again" ;; *) echo "failed: $status" ;; esac
 exit "$status"
