@@ -599,17 +599,16 @@ def bench_transfer(cfg: BenchConfig, programs: Any, horizon: float) -> dict[str,
         )
         for i, j, s in todo
     ]
-    print(
-        f"[bench] transfer: MuJoCo C, {len(first)} distinct of {n} individuals x {mm + 1} "
-        f"worlds x {sc.n_stages} stage(s)",
-        flush=True,
-    )
-    fwd, lat = np.zeros(shape), np.zeros(shape)
-    bad = np.zeros(shape, bool)
 
     def say(line: str) -> None:
         print(f"[bench] transfer: {line}", flush=True)
 
+    say(
+        f"MuJoCo C, {len(first)} distinct of {n} individuals x {mm + 1} worlds x "
+        f"{sc.n_stages} stage(s)"
+    )
+    fwd, lat = np.zeros(shape), np.zeros(shape)
+    bad = np.zeros(shape, bool)
     for at, got in zip(todo, map_worlds(tasks, cfg.c_threads, say), strict=True):
         fwd[at], lat[at], bad[at] = got
     fwd, lat, bad = fwd[same], lat[same], bad[same]  # a repeated program: its first's worlds

@@ -22,12 +22,24 @@ from mjxgp.bench import transfer_figures
 from mjxgp.runfolder import read_jsonl, read_summary
 
 
-def seconds_per_generation(run: Path) -> str:
-    """'<median> s/gen on <device> (<n> gens)' for each device the run's generations ran on."""
+def generation_seconds(run: Path) -> dict[str, list[float]]:
+    """Each generation's seconds in the run's metrics.jsonl, by the device it ran on."""
     by_card: dict[str, list[float]] = defaultdict(list)
     metrics = run / "metrics.jsonl"
     for m in read_jsonl(metrics) if metrics.exists() else []:
         by_card[m["device"]].append(m["seconds"])
+    return by_card
+
+
+def best_generations(run: Path) -> list[int]:
+    """The generation of each controller-1 line of the run's best.jsonl, in order: the
+    individuals the transfer read (population_from=<run>/best.jsonl)."""
+    return [b["generation"] for b in read_jsonl(run / "best.jsonl") if b["controller"] == 1]
+
+
+def seconds_per_generation(run: Path) -> str:
+    """'<median> s/gen on <device> (<n> gens)' for each device the run's generations ran on."""
+    by_card = generation_seconds(run)
     return (
         ", ".join(
             f"{statistics.median(s):.2f} s/gen on {card} ({len(s)} gens)"
@@ -46,7 +58,7 @@ def transfer_lines(run: Path, transfer: dict, summary: dict) -> list[str]:
             f"    generation bests ({transfer['individuals']}, {transfer['distinct']} distinct)"
             f" x {worlds}: {transfer_figures(transfer[kind])}"
         )
-    gens = [b["generation"] for b in read_jsonl(run / "best.jsonl") if b["controller"] == 1]
+    gens = best_generations(run)
     per = transfer["per_individual"]
     for champ in summary.get("best", []):  # the champion is its generation's best
         if champ["controller"] != 1 or champ["generation"] not in gens:
@@ -97,11 +109,11 @@ def figure(folder: Path, names: list[str]) -> Any:
         if not tf.exists():
             raise SystemExit(f"{tf}: no transfer yet, so no figure")
         per = json.loads(tf.read_text())["transfer"]["per_individual"]
-        bests = [b for b in read_jsonl(folder / name / "best.jsonl") if b["controller"] == 1]
-        gens = [b["generation"] for b in bests[: len(per["walk_rate"])]]
-        metrics = read_jsonl(folder / name / "metrics.jsonl")
-        cards |= {m["device"] for m in metrics}
-        runs.append((name, gens, per, statistics.median(m["seconds"] for m in metrics)))
+        gens = best_generations(folder / name)[: len(per["walk_rate"])]
+        by_card = generation_seconds(folder / name)
+        cards |= set(by_card)
+        seconds = [x for xs in by_card.values() for x in xs]
+        runs.append((name, gens, per, statistics.median(seconds)))
     where = ", ".join(sorted(cards))
     return transfer_comparison_figure(
         runs, f"{folder.name}: generation bests in MuJoCo C at the accurate reference ({where})"
