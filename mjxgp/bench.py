@@ -128,9 +128,16 @@ class BenchConfig:
         default="",
         metadata={
             "help": "instead of the seeds and random individuals: a run folder (its newest "
-            "checkpoint's population) or a best.jsonl (every generation's best), of the first "
-            "run; or a summary.json (every run's best: the champions); of controller "
+            "checkpoint's population) or a best.jsonl (every generation's best), of run "
+            "population_run; or a summary.json (every run's best: the champions); of controller "
             "population_controller"
+        },
+    )
+    population_run: int = dataclasses.field(
+        default=0,
+        metadata={
+            "help": "population_from, a run folder or best.jsonl: which of the experiment's runs "
+            "(0-based)"
         },
     )
     population_controller: int = dataclasses.field(
@@ -242,6 +249,8 @@ class BenchConfig:
             raise ValueError(f"transfer_seed must be in [0, 2**32), got {self.transfer_seed}")
         if not self.transfer.enabled:
             raise ValueError("transfer.enabled: the transfer worlds are perturbed ones")
+        if self.population_run < 0:
+            raise ValueError(f"population_run must be >= 0, got {self.population_run}")
         if self.population_controller not in (1, 2):
             raise ValueError(
                 f"population_controller: {self.population_controller} not valid; choices: 1 "
@@ -292,12 +301,13 @@ def evolved_mismatch(run_cfg: Any, cfg: BenchConfig) -> str | None:
 def run_population(cfg: BenchConfig) -> Any:
     """Programs[population, 4, L] from `cfg.population_from`, of controller
     `cfg.population_controller`: a run folder gives the population of its newest checkpoint
-    and a run's best.jsonl the best individual of every generation, both of the first run; a
-    summary.json gives every run's best (the champions). Texts are parsed from their infix."""
+    and a run's best.jsonl the best individual of every generation, both of run
+    `cfg.population_run`; a summary.json gives every run's best (the champions). Texts are
+    parsed from their infix."""
     from mjxgp.runfolder import load_config, read_jsonl, restore, warn
 
     src = Path(cfg.population_from)
-    c = cfg.population_controller
+    c, r = cfg.population_controller, cfg.population_run
     folder = src.parent if src.suffix in (".json", ".jsonl") else src
     # a run folder must have its config.json (load_config names what is wrong); a best.jsonl or
     # summary.json may lie alone
@@ -316,18 +326,22 @@ def run_population(cfg: BenchConfig) -> Any:
         best = [b for b in rows if b["controller"] == c]
         if not best:
             raise ValueError(f"population_from: {src} holds no controller-{c} individual")
-        if src.suffix == ".jsonl":  # every generation's best, of the first run
-            first = min(b["run"] for b in best)
-            best = [b for b in best if b["run"] == first]
+        if src.suffix == ".jsonl":  # every generation's best, of one run
+            runs = sorted({b["run"] for b in best})
+            best = [b for b in best if b["run"] == r]
+            if not best:
+                raise ValueError(f"population_run: {src} holds no run {r}; runs: {runs}")
         progs = parse_population([b["infix"] for b in best], cfg.gp, sensors=c == 2)
     else:
         if c not in run_cfg.controllers:
             raise ValueError(f"population_from: {src} evolved no controller {c}")
+        if r >= run_cfg.runs:
+            raise ValueError(f"population_run: {src} has runs 0 to {run_cfg.runs - 1}, not {r}")
         got = restore(src, run_cfg)
         if got is None:
             raise ValueError(f"population_from: {src} has no usable checkpoint")
         ci = run_cfg.controllers.index(c)
-        progs = Programs(*(jnp.asarray(got[0]["programs"][k][0, ci]) for k in ("ops", "consts")))
+        progs = Programs(*(jnp.asarray(got[0]["programs"][k][r, ci]) for k in ("ops", "consts")))
     if progs.ops.shape[-1] != cfg.gp.length:
         raise ValueError(
             f"population_from: programs of {progs.ops.shape[-1]} tokens, "

@@ -92,6 +92,35 @@ def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
     assert np.max(np.abs(c["forward"])) > 0.005  # it moved, so the agreement means something
 
 
+def test_population_of_another_run(smoke_run) -> None:
+    """population_run picks the experiment's run (the smoke run has 2), or names what it has."""
+    run = runfolder.load_config(smoke_run)
+    rows = [b for b in runfolder.read_jsonl(smoke_run / "best.jsonl") if b["controller"] == 1]
+    bests = {r: [b["infix"] for b in rows if b["run"] == r] for r in (0, 1)}
+    assert bests[0] != bests[1]  # the two runs evolved apart, so the choice shows
+    for r in (0, 1):
+        got = bench.population(
+            bench.BenchConfig(
+                population=2, population_from=str(smoke_run / "best.jsonl"), population_run=r
+            )
+        )
+        np.testing.assert_array_equal(got.ops, parse_population(bests[r][:2], run.gp).ops)
+    stored = runfolder.restore(smoke_run, run)[0]["programs"]["ops"]
+    got = bench.population(
+        bench.BenchConfig(population=8, population_from=str(smoke_run), population_run=1)
+    )
+    np.testing.assert_array_equal(got.ops, stored[1, 0])
+    assert not np.array_equal(got.ops, stored[0, 0])
+    with pytest.raises(ValueError, match="population_run: .* holds no run 2; runs: \\[0, 1\\]"):
+        bench.population(
+            bench.BenchConfig(population_from=str(smoke_run / "best.jsonl"), population_run=2)
+        )
+    with pytest.raises(ValueError, match="population_run: .* has runs 0 to 1, not 2"):
+        bench.population(bench.BenchConfig(population_from=str(smoke_run), population_run=2))
+    with pytest.raises(ValueError, match="population_run must be >= 0"):
+        bench.BenchConfig(population_run=-1)
+
+
 def test_offspring_redraws_on_a_run_population(smoke_run, tmp_path) -> None:
     run = runfolder.load_config(smoke_run)
     cfg = bench.BenchConfig(
