@@ -259,3 +259,32 @@ def test_the_evidence_table_marks_a_stage_no_robot_could_walk() -> None:
     rows = report._evidence_table({"own": [e]}, {"own": [crossed]})
     mjx_cell, c_cell = rows[2].split("|")[4], rows[2].split("|")[6]
     assert "*" not in mjx_cell and c_cell.count("*") == 1 and c_cell.strip().endswith("*")
+
+
+def test_committed_markdown_links_only_committed_files() -> None:
+    """Every relative link and image in the committed results' and the top-level markdown
+    names a file the repository holds: a report links its MP4s, which experiments/results
+    does not commit (its .gitignore), so a committed report must say so instead."""
+    import os
+    import re
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    listed = subprocess.run(
+        ["git", "ls-files"], cwd=root, capture_output=True, text=True, check=False
+    )
+    if listed.returncode != 0:
+        pytest.skip("not a git checkout")
+    tracked = set(listed.stdout.splitlines())
+    docs = [p for p in tracked if p.endswith(".md") and p.startswith("experiments/results/")]
+    docs += ["README.md", "BENCHMARKS.md"]
+    broken = []
+    for doc in docs:
+        text = (root / doc).read_text()
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):
+            if re.match(r"[a-z]+:|#", target):  # a URL or an anchor
+                continue
+            path = os.path.normpath(Path(doc).parent / target.split("#")[0])  # drops ./, a/..
+            if not any(t == path or t.startswith(path + "/") for t in tracked):
+                broken.append(f"{doc}: {target}")
+    assert not broken, "links to files the repository lacks:\n" + "\n".join(broken)
