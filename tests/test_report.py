@@ -275,7 +275,8 @@ def test_committed_markdown_links_only_committed_files() -> None:
     )
     if listed.returncode != 0:
         pytest.skip("not a git checkout")
-    tracked = set(listed.stdout.splitlines())
+    tracked = listed.stdout.splitlines()
+    known = set(tracked) | {str(d) for t in tracked for d in Path(t).parents}  # files, folders
     docs = [p for p in tracked if p.endswith(".md") and p.startswith("experiments/results/")]
     docs += ["README.md", "BENCHMARKS.md"]
     broken = []
@@ -285,6 +286,6 @@ def test_committed_markdown_links_only_committed_files() -> None:
             if re.match(r"[a-z]+:|#", target):  # a URL or an anchor
                 continue
             path = os.path.normpath(Path(doc).parent / target.split("#")[0])  # drops ./, a/..
-            if not any(t == path or t.startswith(path + "/") for t in tracked):
+            if path not in known:
                 broken.append(f"{doc}: {target}")
     assert not broken, "links to files the repository lacks:\n" + "\n".join(broken)
