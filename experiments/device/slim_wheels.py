@@ -6,7 +6,10 @@ neither `import mujoco` nor `mujoco.mjx` loads:
 
 - ``mujoco/experimental/`` (15.8 MB in mujoco 3.17): MuJoCo Studio's web app, assets and viewer
   extensions;
-- ``mujoco/mjx/test_data/`` (6.5 MB in mujoco-mjx 3.17): the models of MJX's own tests.
+- ``mujoco/mjx/test_data/`` (6.5 MB in mujoco-mjx 3.17): the models of MJX's own tests;
+- ``mujoco/_render_filament*`` and ``mujoco/mjrf.py`` (1.9 MB): the Filament renderer, which
+  ``import mujoco`` does not load (only ``mujoco.mjrf`` does; reports render on the CPU box);
+- the C headers, the test data, ``sysid``, ``usd`` and the ``*_test.py`` files (0.5 MB).
 
 Each wheel keeps its name, and its RECORD loses the dropped files' lines, so pip installs it as
 usual. Running it again on a slimmed wheel changes nothing.
@@ -21,11 +24,21 @@ import sys
 import zipfile
 from pathlib import Path
 
-DROPPED = ("mujoco/experimental/", "mujoco/mjx/test_data/")
+DROPPED = (
+    "mujoco/experimental/",
+    "mujoco/mjx/test_data/",
+    "mujoco/_render_filament",
+    "mujoco/mjrf.py",
+    "mujoco/include/",
+    "mujoco/testdata/",
+    "mujoco/sysid/",
+    "mujoco/usd/",
+)
 
 
 def _kept(name: str) -> bool:
-    return not name.startswith(DROPPED)
+    path = name.split(",", 1)[0]  # a RECORD line starts with the path
+    return not (path.startswith(DROPPED) or path.endswith("_test.py"))
 
 
 def slim(wheel: Path) -> tuple[int, int]:
