@@ -128,7 +128,7 @@ class BenchConfig:
         default="",
         metadata={
             "help": "instead of the seeds and random individuals: a run folder (its newest "
-            "checkpoint's population) or a best.jsonl (every generation's best), of run "
+            "checkpoint's population) or a best.jsonl[.gz] (every generation's best), of run "
             "population_run; or a summary.json (every run's best: the champions); of controller "
             "population_controller"
         },
@@ -307,6 +307,8 @@ def run_population(cfg: BenchConfig) -> Any:
     from mjxgp.runfolder import load_config, read_jsonl, restore, warn
 
     src = Path(cfg.population_from)
+    if src.name.endswith(".jsonl.gz"):  # a kept run's gzip copy: read_jsonl takes either
+        src = src.with_suffix("")
     c, r = cfg.population_controller, cfg.population_run
     folder = src.parent if src.suffix in (".json", ".jsonl") else src
     # a run folder must have its config.json (load_config names what is wrong); a best.jsonl or
@@ -1120,7 +1122,9 @@ def main(cfg: BenchConfig) -> int:
     if why:
         raise ConfigError(f"out: cannot write {out}: {why}")
     src = cfg.population_from
-    if src and not Path(src).exists():
+    from mjxgp.runfolder import jsonl_file
+
+    if src and not Path(src).exists() and jsonl_file(src) is None:
         raise ConfigError(
             f"population_from: {src} not found (a run folder, best.jsonl or summary.json)"
         )

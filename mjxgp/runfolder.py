@@ -18,6 +18,10 @@ Layout::
     summary.json         the best individual of each (run, controller) over the evaluated
                          generations, and whether the run finished (``finished``)
 
+A kept run folder may hold ``best.jsonl.gz`` and ``metrics.jsonl.gz`` instead
+(:func:`compress_logs`: a twentieth of the bytes, for the results this repository commits);
+every reader takes either, and a resume unpacks them first.
+
 The physics record (:func:`physics_record`) holds the resolved solver options (timestep,
 iterations, line-search iterations, solver: what ``sim.* = none`` leaves to the model file)
 and the model XML's sha256, so a changed XML cannot silently change a run: a resume refuses
@@ -36,6 +40,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime as dt
+import gzip
 import hashlib
 import io
 import json
@@ -496,12 +501,52 @@ class CheckpointWriter:
 # --------------------------------------------------------------------------------------------
 
 
+def jsonl_file(path: str | Path) -> Path | None:
+    """The JSON-lines file ``path`` names (``best.jsonl`` or ``best.jsonl.gz``, either
+    spelling): the plain file where it exists, else its gzip copy; None when neither does."""
+    path = Path(path)
+    plain = path.with_suffix("") if path.name.endswith(".jsonl.gz") else path
+    packed = plain.with_name(plain.name + ".gz")
+    return next((p for p in (plain, packed) if p.is_file()), None)
+
+
+def compress_logs(folder: str | Path) -> list[Path]:
+    """Replace best.jsonl and metrics.jsonl of a finished run folder by gzip copies (a
+    twentieth of the bytes); returns the copies written. Each copy is written atomically and
+    read back equal before its plain file goes, so a kill loses nothing."""
+    written = []
+    for name in (BEST, METRICS):
+        plain = Path(folder) / name
+        if not plain.is_file():
+            continue
+        data = plain.read_bytes()
+        packed = plain.with_name(name + ".gz")
+        fsio.atomic_write_bytes(packed, gzip.compress(data, compresslevel=9, mtime=0))
+        if gzip.decompress(packed.read_bytes()) != data:
+            raise OSError(f"{packed}: the gzip copy does not read back as {plain}; kept both")
+        plain.unlink()
+        written.append(packed)
+    return written
+
+
+def _unpack_log(plain: Path) -> None:
+    """Before an append: a log kept only as its gzip copy becomes a plain file again."""
+    packed = plain.with_name(plain.name + ".gz")
+    if not plain.exists() and packed.is_file():
+        fsio.atomic_write_bytes(plain, gzip.decompress(packed.read_bytes()))
+        packed.unlink()
+
+
 def _jsonl(path: Path) -> Iterator[tuple[str, dict[str, Any]]]:
-    """(line, record) of every line of a JSON-lines file that holds a JSON object: a line cut
-    by a kill (before writes were atomic) or foreign is skipped; nothing if missing."""
-    if not path.exists():
+    """(line, record) of every line of a JSON-lines file (or its gzip copy, see
+    :func:`jsonl_file`) that holds a JSON object: a line cut by a kill (before writes were
+    atomic) or foreign is skipped; nothing if missing."""
+    found = jsonl_file(path)
+    if found is None:
         return
-    for line in path.read_text().splitlines():
+    raw = found.read_bytes()
+    text = (gzip.decompress(raw) if found.suffix == ".gz" else raw).decode()
+    for line in text.splitlines():
         try:
             rec = json.loads(line)
         except json.JSONDecodeError:
@@ -518,6 +563,7 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
 def truncate_jsonl(path: Path, generation: int) -> None:
     """Keep only the records of generations before ``generation``, their lines as they were
     (atomically: a kill here leaves the whole old file)."""
+    _unpack_log(path)
     if not path.exists():
         return
     keep = [

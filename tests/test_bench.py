@@ -92,8 +92,9 @@ def test_fidelity_on_a_run_population(smoke_run, tmp_path) -> None:
     assert np.max(np.abs(c["forward"])) > 0.005  # it moved, so the agreement means something
 
 
-def test_population_of_another_run(smoke_run) -> None:
-    """population_run picks the experiment's run (the smoke run has 2), or names what it has."""
+def test_population_of_another_run(smoke_run, tmp_path) -> None:
+    """population_run picks the experiment's run (the smoke run has 2), or names what it has;
+    a kept run's gzip copy of best.jsonl reads as the file."""
     run = runfolder.load_config(smoke_run)
     rows = [b for b in runfolder.read_jsonl(smoke_run / "best.jsonl") if b["controller"] == 1]
     bests = {r: [b["infix"] for b in rows if b["run"] == r] for r in (0, 1)}
@@ -105,6 +106,13 @@ def test_population_of_another_run(smoke_run) -> None:
             )
         )
         np.testing.assert_array_equal(got.ops, parse_population(bests[r][:2], run.gp).ops)
+    (tmp_path / "best.jsonl").write_bytes((smoke_run / "best.jsonl").read_bytes())
+    runfolder.compress_logs(tmp_path)
+    for name in ("best.jsonl", "best.jsonl.gz"):
+        got = bench.population(
+            bench.BenchConfig(population=2, population_from=str(tmp_path / name), population_run=1)
+        )
+        np.testing.assert_array_equal(got.ops, parse_population(bests[1][:2], run.gp).ops)
     stored = runfolder.restore(smoke_run, run)[0]["programs"]["ops"]
     got = bench.population(
         bench.BenchConfig(population=8, population_from=str(smoke_run), population_run=1)

@@ -212,3 +212,18 @@ def test_one_jsonl_reader_skips_cut_lines_and_truncation_keeps_lines(tmp_path: P
     runfolder.truncate_jsonl(path, 2)
     assert path.read_text() == good[0] + "\n" + good[2] + "\n"
     assert runfolder.read_jsonl(tmp_path / "missing.jsonl") == []
+
+
+def test_compressed_logs_read_as_the_plain_ones(tmp_path: Path) -> None:
+    lines = [json.dumps({"generation": g, "run": 0, "controller": 1}) for g in range(3)]
+    (tmp_path / "best.jsonl").write_text("\n".join(lines) + "\n")
+    before = runfolder.read_jsonl(tmp_path / "best.jsonl")
+    assert runfolder.compress_logs(tmp_path) == [tmp_path / "best.jsonl.gz"]  # no metrics.jsonl
+    assert not (tmp_path / "best.jsonl").exists()
+    for name in ("best.jsonl", "best.jsonl.gz"):
+        assert runfolder.jsonl_file(tmp_path / name) == tmp_path / "best.jsonl.gz"
+        assert runfolder.read_jsonl(tmp_path / name) == before
+    assert runfolder.jsonl_file(tmp_path / "metrics.jsonl") is None
+    runfolder.truncate_jsonl(tmp_path / "best.jsonl", 2)  # what a resume does: plain again
+    assert (tmp_path / "best.jsonl").read_text() == lines[0] + "\n" + lines[1] + "\n"
+    assert not (tmp_path / "best.jsonl.gz").exists()

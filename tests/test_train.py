@@ -106,7 +106,10 @@ def _read_scalars(path: Path) -> dict[str, list[tuple[int, float]]]:
 def test_resume_equals_uninterrupted(full_run: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     assert _main(f"out={out}", "generations=1") == 0
+    # a kept folder's logs may be gzip copies (runfolder.compress_logs): the resume unpacks them
+    assert [p.name for p in runfolder.compress_logs(out)] == ["best.jsonl.gz", "metrics.jsonl.gz"]
     assert train.main([f"resume={out}", "generations=3"], make_evaluate=make_fake_evaluate) == 0
+    assert not list(out.glob("*.gz"))
     _assert_same_tree(_load_state(out)[0], _load_state(full_run)[0])
     a = (out / "best.jsonl").read_text()
     assert a == (full_run / "best.jsonl").read_text()

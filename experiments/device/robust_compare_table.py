@@ -25,8 +25,7 @@ from mjxgp.runfolder import read_jsonl, read_summary
 def generation_seconds(run: Path) -> dict[str, list[float]]:
     """Each generation's seconds in the run's metrics.jsonl, by the device it ran on."""
     by_card: dict[str, list[float]] = defaultdict(list)
-    metrics = run / "metrics.jsonl"
-    for m in read_jsonl(metrics) if metrics.exists() else []:
+    for m in read_jsonl(run / "metrics.jsonl"):  # [] if missing
         by_card[m["device"]].append(m["seconds"])
     return by_card
 
