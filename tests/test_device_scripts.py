@@ -193,9 +193,9 @@ def test_the_carry_size_counts_tracked_files_and_carried_paths(tmp_path: Path) -
 def test_slimmed_wheels_lose_only_the_unimported_parts_and_their_record_lines(
     tmp_path: Path,
 ) -> None:
-    """slim_wheels.py: a wheel loses mujoco/experimental/ and mujoco/mjx/test_data/, from its
-    files and its RECORD alike; every other file is kept byte for byte, and a second run changes
-    nothing."""
+    """slim_wheels.py: a wheel loses mujoco/experimental/, mujoco/mjx/test_data/, the Filament
+    renderer, the headers and the *_test.py files, from its files and its RECORD alike; every
+    other file is kept byte for byte, and a second run changes nothing."""
     import zipfile
 
     mod = device_module("slim_wheels")
@@ -204,6 +204,11 @@ def test_slimmed_wheels_lose_only_the_unimported_parts_and_their_record_lines(
         "mujoco/mjx/_src/io.py": b"x = 1\n",
         "mujoco/experimental/studio/web/app.js": b"w" * 5000,
         "mujoco/mjx/test_data/humanoid.xml": b"<mujoco/>" * 500,
+        "mujoco/_render_filament.cpython-312-x86_64-linux-gnu.so": b"f" * 3000,
+        "mujoco/mjrf.py": b"from mujoco._render_filament import *\n",
+        "mujoco/include/mujoco/mujoco.h": b"h" * 2000,
+        "mujoco/bindings_test.py": b"t" * 2000,
+        "mujoco/rendering/classic/gl_context.py": b"y = 2\n",
     }
     record = "".join(f"{name},sha256=abc,{len(data)}\n" for name, data in files.items())
     record += "mujoco-9.dist-info/RECORD,,\n"
@@ -217,7 +222,12 @@ def test_slimmed_wheels_lose_only_the_unimported_parts_and_their_record_lines(
     with zipfile.ZipFile(wheel) as z:
         kept = {name: z.read(name) for name in z.namelist()}
     rows = kept.pop("mujoco-9.dist-info/RECORD").decode().splitlines()
-    assert kept == {k: files[k] for k in ("mujoco/__init__.py", "mujoco/mjx/_src/io.py")}
+    names = (
+        "mujoco/__init__.py",
+        "mujoco/mjx/_src/io.py",
+        "mujoco/rendering/classic/gl_context.py",
+    )
+    assert kept == {k: files[k] for k in names}
     assert [row.split(",")[0] for row in rows] == [*kept, "mujoco-9.dist-info/RECORD"]
     assert mod.slim(wheel) == (after, after)
     with pytest.raises(SystemExit, match="no mujoco wheels"):
