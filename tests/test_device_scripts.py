@@ -159,6 +159,69 @@ def test_the_full_size_flat_comparison_reads_back_and_draws(tmp_path: Path) -> N
         mod.figure(bare, ["paper"])
 
 
+def test_the_comparison_finishes_on_the_cpu_from_a_device_call(tmp_path: Path) -> None:
+    """robust_finish_issue12.sh on the committed flat comparison, as a device call would return
+    it: unpacked, tabled, its MP4 links replaced, and copied for a commit with the newest
+    checkpoint only, no tb/ and gzipped logs. Its transfers and reports exist, so nothing is
+    replayed."""
+    import shutil
+    import sys
+    import tarfile
+
+    root = SCRIPTS[0].parents[2]
+    committed = root / "experiments/results/robust_issue12_flat"
+    runs = tmp_path / "device/robust_issue12_flat"
+    for name in ("paper", "k8"):
+        shutil.copytree(committed / name, runs / name)
+    (runs / "k8/checkpoints/19").mkdir()  # older: not copied
+    (runs / "k8/tb").mkdir()
+    (runs / "k8/report/video/x.mp4").write_bytes(b"mp4")
+    md = runs / "k8/report/report.md"
+    md.write_text(md.read_text() + "\nrun0 c1 (stage 0): [MP4](video/x.mp4)\n")
+    call = tmp_path / "call"
+    call.mkdir()
+    with tarfile.open(call / "robust_issue12_flat.tar.gz", "w:gz") as tar:
+        tar.add(runs, arcname="robust_issue12_flat")
+    (call / "train_k8.log").write_text("trained\n")
+    res = tmp_path / "res"
+    res.mkdir()
+    for name in ("paper", "k8"):
+        shutil.copy(committed / f"transfer_{name}.json", res)
+    env = {"PATH": "/usr/bin:/bin", "EXP": "flat", "PY": sys.executable}
+    env |= {"DIR": str(tmp_path / "runs/robust_issue12_flat"), "RES": str(res)}
+    script = SCRIPTS[0].parent / "robust_finish_issue12.sh"
+    r = subprocess.run(
+        ["bash", str(script), str(call)], cwd=root, env=env, capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    assert (res / "summary.txt").read_text() == (committed / "summary.txt").read_text()
+    assert (res / "comparison.png").read_bytes()[:4] == b"\x89PNG"
+    assert (res / "train_k8.log").read_text() == "trained\n"
+    k8 = res / "k8"
+    assert sorted(p.name for p in k8.iterdir()) == [
+        "best.jsonl.gz",
+        "checkpoints",
+        "config.json",
+        "metrics.jsonl.gz",
+        "report",
+        "summary.json",
+    ]
+    assert [p.name for p in (k8 / "checkpoints").iterdir()] == ["20"]
+    assert not list(k8.rglob("*.mp4"))
+    text = (k8 / "report/report.md").read_text()
+    assert "[MP4](" not in text and "run0 c1 (stage 0): MP4 not committed" in text
+    bad = call / "robust_issue12_updown.tar.gz"
+    shutil.copy(call / "robust_issue12_flat.tar.gz", bad)
+    r = subprocess.run(
+        ["bash", str(script), str(call)],
+        cwd=root,
+        env=env | {"EXP": "updown"},
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "holds more than robust_issue12_updown/" in r.stderr
+
+
 def test_the_carry_size_counts_tracked_files_and_carried_paths(tmp_path: Path) -> None:
     """carry_size.sh: tracked files plus the carried paths against 64 MiB; a call that would be
     refused for its size exits 1 (a sparse file stands in for the wheels)."""
