@@ -304,11 +304,9 @@ def run_population(cfg: BenchConfig) -> Any:
     and a run's best.jsonl the best individual of every generation, both of run
     `cfg.population_run`; a summary.json gives every run's best (the champions). Texts are
     parsed from their infix."""
-    from mjxgp.runfolder import load_config, read_jsonl, restore, warn
+    from mjxgp.runfolder import load_config, plain_jsonl, read_jsonl, restore, warn
 
-    src = Path(cfg.population_from)
-    if src.name.endswith(".jsonl.gz"):  # a kept run's gzip copy: read_jsonl takes either
-        src = src.with_suffix("")
+    src = plain_jsonl(cfg.population_from)  # a kept run's gzip copy: read_jsonl takes either
     c, r = cfg.population_controller, cfg.population_run
     folder = src.parent if src.suffix in (".json", ".jsonl") else src
     # a run folder must have its config.json (load_config names what is wrong); a best.jsonl or

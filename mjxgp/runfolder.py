@@ -501,11 +501,16 @@ class CheckpointWriter:
 # --------------------------------------------------------------------------------------------
 
 
+def plain_jsonl(path: str | Path) -> Path:
+    """``best.jsonl`` for ``best.jsonl`` or its gzip copy's name ``best.jsonl.gz``."""
+    path = Path(path)
+    return path.with_suffix("") if path.name.endswith(".jsonl.gz") else path
+
+
 def jsonl_file(path: str | Path) -> Path | None:
     """The JSON-lines file ``path`` names (``best.jsonl`` or ``best.jsonl.gz``, either
     spelling): the plain file where it exists, else its gzip copy; None when neither does."""
-    path = Path(path)
-    plain = path.with_suffix("") if path.name.endswith(".jsonl.gz") else path
+    plain = plain_jsonl(path)
     packed = plain.with_name(plain.name + ".gz")
     return next((p for p in (plain, packed) if p.is_file()), None)
 
