@@ -67,7 +67,8 @@ XLA_FLAGS=--xla_gpu_enable_command_buffer= part profile 200 130 parts=[profile] 
 part profile_cb 200 130 parts=[profile] levers=[default] profile_worlds="$PW" repeats=$REP
 part throughput 200 130 parts=[throughput] levers=[default] throughput_worlds="$TW" \
   physics_steps=$((STEPS / 2 + 1)) repeats=$REP
-part levers_16k 180 100 parts=[levers] levers="$LEVERS" lever_worlds="$W3" lever_c_worlds=[] \
+# with MuJoCo C at 16000 worlds too: the throughput table's same-call C row (as_is and default)
+part levers_16k 230 130 parts=[levers] levers="$LEVERS" lever_worlds="$W3" lever_c_worlds="$W3" \
   physics_steps=$STEPS repeats=$REP
 part fidelity 240 150 parts=[lever_fidelity] levers=[default] population_from=$POPULATION \
   population=$POP prepend_seeds=$SEEDS horizon_s=$H
