@@ -108,6 +108,14 @@ def test_one_evaluation_per_generation_and_non_finite_fitness() -> None:
     assert np.all(np.isfinite(np.asarray(new.fitness)))
     assert float(new.fitness[0, 0, 0]) == evolve.core.FITNESS_FLOOR
     assert np.all(np.isfinite(np.asarray(m.mean)))
+    # jit_step's two programs give the one program's result, bit for bit, and the second
+    # (selection, metrics, variation) is shared by every evaluator
+    split = evolve.jit_step(state, counting_nan, BASE)
+    for a, b in zip(jax.tree.leaves((new, m)), jax.tree.leaves(split), strict=True):
+        np.testing.assert_array_equal(a, b)
+    shared = evolve.core._advance_jit._cache_size()
+    evolve.jit_step(state, fake_evaluator(1), BASE)
+    assert evolve.core._advance_jit._cache_size() == shared
 
 
 @functools.cache

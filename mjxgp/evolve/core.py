@@ -740,22 +740,45 @@ def share_copy_evaluations(ev: Evaluation, first: jax.Array) -> Evaluation:
     return jax.tree.map(take, ev)
 
 
+def evaluate_state(state: EvolutionState, evaluate_fn: EvaluateFn, cfg: EvolveConfig) -> Evaluation:
+    """Population ``g``'s evaluation: one batched call of ``evaluate_fn`` (with the perturbed
+    worlds' keys under ``sim.robust``). The first half of :func:`step`."""
+    return evaluate(state.programs, evaluate_fn, evaluation_keys(state, cfg))
+
+
+def _check_redraws(cfg: EvolveConfig, feasible_fn: FeasibleFn | None) -> None:
+    if cfg.offspring_redraws > 0 and feasible_fn is None:
+        raise ValueError("offspring_redraws > 0 needs a feasibility check (feasible_fn)")
+
+
 def step(
     state: EvolutionState,
     evaluate_fn: EvaluateFn,
     cfg: EvolveConfig,
     feasible_fn: FeasibleFn | None = None,
 ) -> tuple[EvolutionState, Metrics]:
-    """Evaluate population ``g`` once, measure it, and vary it into population ``g + 1``.
+    """Evaluate population ``g`` once, measure it, and vary it into population ``g + 1``:
+    :func:`evaluate_state`, then :func:`advance`.
 
     With ``cfg.offspring_redraws`` > 0 the offspring that fail ``feasible_fn`` are varied again
     (:func:`feasible_offspring`). Pure: the same state gives the same result. Jit it with
     ``evaluate_fn``, ``cfg`` and ``feasible_fn`` static (see :func:`jit_step`).
     """
+    _check_redraws(cfg, feasible_fn)
+    return advance(state, evaluate_state(state, evaluate_fn, cfg), cfg, feasible_fn)
+
+
+def advance(
+    state: EvolutionState,
+    ev: Evaluation,
+    cfg: EvolveConfig,
+    feasible_fn: FeasibleFn | None = None,
+) -> tuple[EvolutionState, Metrics]:
+    """Measure population ``g`` from its evaluation ``ev`` (:func:`evaluate_state`) and vary
+    it into population ``g + 1``. The second half of :func:`step`; it does not depend on the
+    evaluator, so one compile serves every evaluator of the same ``cfg``."""
+    _check_redraws(cfg, feasible_fn)
     redraw = cfg.offspring_redraws > 0
-    if redraw and feasible_fn is None:
-        raise ValueError("offspring_redraws > 0 needs a feasibility check (feasible_fn)")
-    ev = evaluate(state.programs, evaluate_fn, evaluation_keys(state, cfg))
     fitness = jnp.nan_to_num(
         ev.fitness, nan=FITNESS_FLOOR, posinf=FITNESS_FLOOR, neginf=FITNESS_FLOOR
     )
@@ -799,7 +822,11 @@ def step(
 
 
 _init_jit = jax.jit(init_state, static_argnums=(0, 3))
-_step_jit = jax.jit(step, static_argnums=(1, 2, 3))
+# a step is two programs: the evaluation, one per evaluator, and the rest, one per cfg and
+# check, shared by every evaluator (tests and benchmarks that swap evaluators compile only the
+# evaluation again)
+_evaluate_jit = jax.jit(evaluate_state, static_argnums=(1, 2))
+_advance_jit = jax.jit(advance, static_argnums=(2, 3))
 
 
 def jit_init(
@@ -819,7 +846,8 @@ def jit_step(
     feasible_fn: FeasibleFn | None = None,
 ) -> tuple[EvolutionState, Metrics]:
     """Compiled :func:`step`, shared by every command with the same ``cfg``."""
-    return _step_jit(state, evaluate_fn, cfg, feasible_fn)
+    _check_redraws(cfg, feasible_fn)
+    return _advance_jit(state, _evaluate_jit(state, evaluate_fn, cfg), cfg, feasible_fn)
 
 
 def compile_step(
@@ -830,7 +858,10 @@ def compile_step(
 ) -> None:
     """Compile :func:`jit_step` for ``state``'s shapes ahead of the first call (so the caller can
     time compilation apart from the first generation); later calls reuse it."""
-    _step_jit.lower(state, evaluate_fn, cfg, feasible_fn).compile()
+    _check_redraws(cfg, feasible_fn)
+    lowered = _evaluate_jit.lower(state, evaluate_fn, cfg)
+    lowered.compile()
+    _advance_jit.lower(state, lowered.out_info, cfg, feasible_fn).compile()
 
 
 def initial_key(seed: int) -> jax.Array:
