@@ -845,7 +845,9 @@ def jit_step(
     cfg: EvolveConfig,
     feasible_fn: FeasibleFn | None = None,
 ) -> tuple[EvolutionState, Metrics]:
-    """Compiled :func:`step`, shared by every command with the same ``cfg``."""
+    """Compiled :func:`step`, shared by every command with the same ``cfg``: two programs,
+    :func:`evaluate_state` (one per evaluator) and :func:`advance` (one per ``cfg`` and
+    ``feasible_fn``), bit for bit the result of one."""
     _check_redraws(cfg, feasible_fn)
     return _advance_jit(state, _evaluate_jit(state, evaluate_fn, cfg), cfg, feasible_fn)
 
