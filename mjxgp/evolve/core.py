@@ -847,7 +847,7 @@ def jit_step(
 ) -> tuple[EvolutionState, Metrics]:
     """Compiled :func:`step`, shared by every command with the same ``cfg``: two programs,
     :func:`evaluate_state` (one per evaluator) and :func:`advance` (one per ``cfg`` and
-    ``feasible_fn``), bit for bit the result of one."""
+    ``feasible_fn``); on the CPU bit for bit the fused program's result (tests/test_evolve.py)."""
     _check_redraws(cfg, feasible_fn)
     return _advance_jit(state, _evaluate_jit(state, evaluate_fn, cfg), cfg, feasible_fn)
 
