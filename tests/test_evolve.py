@@ -234,12 +234,12 @@ def test_a_config_from_before_shared_copies_resumes_without_them() -> None:
 
 
 def test_generation_zero_is_redrawn_until_feasible() -> None:
-    from mjxgp.sim import Scenario
-    from mjxgp.sim.openloop import make_feasibility_check
+    from mjxgp import train
 
-    cfg = dataclasses.replace(SMOKE, population=16, scenario=Scenario(duration_s=5.0))
-    check = make_feasibility_check(cfg.scenario, cfg.sim, cfg.gp)
-    ec, n_seeds = C.evolve_config(cfg), cfg.n_seeds
+    # the smoke run's own generation 0 (its compile is shared with the session's smoke run):
+    # most random programs fail even its 1-s stage
+    check = train.default_feasibility(SMOKE)
+    ec, n_seeds = BASE, SMOKE.n_seeds
     state, stats = evolve.jit_init(ec, KEY, SEEDS, check)
     ok = np.asarray(jax.vmap(jax.vmap(check))(state.programs)).all(-1)  # [R, C, P]
     random_ok = ok[..., n_seeds:]
@@ -370,7 +370,8 @@ def test_generation_zero_spends_at_most_its_evaluations_and_ends_on_the_populati
 def test_offspring_that_fail_the_check_are_varied_again() -> None:
     from mjxgp import train
 
-    cfg = dataclasses.replace(SMOKE, offspring_redraws=4)
+    # test_train's offspring_redraws=3 smoke run compiles the same selection and variation
+    cfg = dataclasses.replace(SMOKE, offspring_redraws=3)
     check = train.default_feasibility(cfg)  # the one train.generations passes (cached)
     paper, redraw = BASE, C.evolve_config(cfg)
     state = evolve.jit_init(paper, KEY, SEEDS)[0]
