@@ -12,6 +12,8 @@
 # split over short calls: a call that the device pool takes back returns nothing, and a short
 # one loses less. More parts are run only when named: finished_worlds (and finished_worlds_4k),
 # the cost of stopping finished worlds; offspring, the cost of training's offspring_redraws.
+# XLA_PICK="0 2" runs only those of the XLA flag sets (below; 0 is the no-flags baseline), so
+# that the two that matter fit one short call beside another part.
 # Sizes can be shrunk for a CPU dry run (slow compiles), e.g.
 #   OUT=/tmp/o SMOKE=1 LEVERS=[cg] LIMIT_SCALE=10 BUDGET_S=3000 bash experiments/device/speed_issue16.sh
 set -uo pipefail
@@ -80,6 +82,7 @@ part fidelity 240 150 parts=[lever_fidelity] levers=[default] population_from=$P
 i=-1
 for flags in "${XLA_SETS[@]}"; do
   i=$((i + 1))
+  [[ " ${XLA_PICK:-${!XLA_SETS[*]}} " == *" $i "* ]] || continue
   wanted xla_flags && echo "XLA_FLAGS=$flags"
   XLA_FLAGS=$flags part "xla_flags_$i" 110 90 parts=[levers] levers=[default] lever_worlds="$W2" \
     lever_c_worlds=[] physics_steps=$STEPS repeats=$REP
