@@ -236,11 +236,11 @@ def test_a_config_from_before_shared_copies_resumes_without_them() -> None:
 def test_generation_zero_is_redrawn_until_feasible() -> None:
     from mjxgp import train
 
-    # the smoke run's own generation 0 (its compile is shared with the session's smoke run):
-    # most random programs fail even its 1-s stage
+    # the smoke run's own generation 0 (the session's smoke run compiles the same program, so
+    # it can come from the compile cache): most random programs fail even its 1-s stage
     check = train.default_feasibility(SMOKE)
-    ec, n_seeds = BASE, SMOKE.n_seeds
-    state, stats = evolve.jit_init(ec, KEY, SEEDS, check)
+    n_seeds = SMOKE.n_seeds
+    state, stats = evolve.jit_init(BASE, KEY, SEEDS, check)
     ok = np.asarray(jax.vmap(jax.vmap(check))(state.programs)).all(-1)  # [R, C, P]
     random_ok = ok[..., n_seeds:]
     np.testing.assert_allclose(np.asarray(stats.feasible), random_ok.mean(-1), rtol=1e-6)
@@ -248,7 +248,7 @@ def test_generation_zero_is_redrawn_until_feasible() -> None:
     assert np.all(np.asarray(stats.feasible_before) < 0.9)  # the redraws did the work
     assert np.all(np.asarray(stats.redrawn) > 0) and np.all(np.asarray(stats.rounds) >= 1)
     # deterministic per key, and the seeds are untouched
-    again, _ = evolve.jit_init(ec, KEY, SEEDS, check)
+    again, _ = evolve.jit_init(BASE, KEY, SEEDS, check)
     np.testing.assert_array_equal(again.programs.ops, state.programs.ops)
     np.testing.assert_array_equal(state.programs.ops[0, 0, :n_seeds], SEEDS.ops)
 
