@@ -39,76 +39,84 @@ def test_a_broken_script_is_caught(tmp_path: Path) -> None:
     assert subprocess.run(["bash", "-n", str(bad)], capture_output=True).returncode != 0
 
 
-def test_a_queue_starts_no_run_without_the_time_for_one(tmp_path: Path) -> None:
-    """train_exp.sh's QUEUE: with less than MIN_S seconds of BUDGET_S left a run is not started,
-    and the call exits 75 (call again) without touching the run folder."""
+def queue_sandbox(tmp_path: Path, runs_txt: str = "") -> Path:
+    """A copy of train_exp.sh and setup.sh under tmp_path, with a stand-in python3 on
+    bin/ that appends its command line to calls.txt instead of training. Returns tmp_path."""
     device = tmp_path / "experiments" / "device"
     device.mkdir(parents=True)
     for name in ("setup.sh", "train_exp.sh"):
         (device / name).write_text((SCRIPTS[0].parent / name).read_text())
+    (device / "runs.txt").write_text(runs_txt)
+    stand_in = tmp_path / "bin" / "python3"
+    stand_in.parent.mkdir()
+    stand_in.write_text('#!/bin/sh\necho "$@" >> "$CALLS"\n')
+    stand_in.chmod(0o755)
     (tmp_path / "out").mkdir()
-    env = {
-        "PATH": "/usr/bin:/bin",
-        "QUEUE": "first:exp=smoke second",
-        "BUDGET_S": "30",
-        "MIN_S": "60",
-        "OUT": str(tmp_path / "out"),
+    return tmp_path
+
+
+def run_queue(sandbox: Path, queue: str, **env: str) -> subprocess.CompletedProcess:
+    """train_exp.sh with QUEUE=queue in the sandbox (more variables from env)."""
+    full_env = {
+        "PATH": f"{sandbox / 'bin'}:/usr/bin:/bin",
+        "QUEUE": queue,
+        "OUT": str(sandbox / "out"),
         "MJXGP_WHEELS": "/tmp/site",  # as if installed: nothing is installed
+        "CALLS": str(sandbox / "calls.txt"),
+        **env,
     }
-    r = subprocess.run(
+    return subprocess.run(
         ["bash", "experiments/device/train_exp.sh"],
-        cwd=tmp_path,
-        env=env,
+        cwd=sandbox,
+        env=full_env,
         capture_output=True,
         text=True,
     )
+
+
+def test_a_queue_starts_no_run_without_the_time_for_one(tmp_path: Path) -> None:
+    """train_exp.sh's QUEUE: with less than MIN_S seconds of BUDGET_S left a run is not started,
+    and the call exits 75 (call again) without touching the run folder."""
+    sandbox = queue_sandbox(tmp_path)
+    r = run_queue(sandbox, "first:exp=smoke second", BUDGET_S="30", MIN_S="60")
     assert r.returncode == 75, r.stdout + r.stderr
     left = re.search(r"=== first: not started \((\d+)s left\)", r.stdout)
     assert left and int(left[1]) <= 30, r.stdout  # 29 on a loaded box: the setup took a second
     assert "second" not in r.stdout
-    assert not (tmp_path / "runs" / "first").exists()
+    assert not (sandbox / "runs" / "first").exists()
+    assert not (sandbox / "calls.txt").exists()
+
+
+def test_a_queue_starts_no_new_run_without_the_time_for_its_generation_0(tmp_path: Path) -> None:
+    """train_exp.sh: with at least MIN_S but under MIN_NEW_S seconds left a run with a folder
+    is resumed, and a new one (no folder yet) is not started: exit 75, nothing trained."""
+    sandbox = queue_sandbox(tmp_path)
+    r = run_queue(sandbox, "new:exp=smoke", BUDGET_S="200", MIN_S="60", MIN_NEW_S="240")
+    assert r.returncode == 75, r.stdout + r.stderr
+    assert "=== new: not started" in r.stdout and "MIN_NEW_S=240s" in r.stdout
+    assert not (sandbox / "calls.txt").exists()
+    (sandbox / "runs" / "old").mkdir(parents=True)
+    (sandbox / "runs" / "old" / "config.json").write_text("{}")
+    r = run_queue(sandbox, "old", BUDGET_S="200", MIN_S="60", MIN_NEW_S="240")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (sandbox / "calls.txt").read_text().split()[:3] == [
+        "-m",
+        "mjxgp.train",
+        "resume=runs/old",
+    ]
 
 
 def test_a_queue_starts_a_named_run_with_its_listed_settings(tmp_path: Path) -> None:
     """train_exp.sh: a queue entry without settings and without a run folder takes its
-    settings from RUNS_FILE; one listed nowhere stops the queue (exit 2) before training.
-    A stand-in python3 records the command line instead of training."""
-    device = tmp_path / "experiments" / "device"
-    device.mkdir(parents=True)
-    for name in ("setup.sh", "train_exp.sh"):
-        (device / name).write_text((SCRIPTS[0].parent / name).read_text())
-    (device / "runs.txt").write_text("listed:exp=smoke,generations=2\nother:exp=flat\n")
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    stand_in = bin_dir / "python3"
-    stand_in.write_text('#!/bin/sh\necho "$@" >> "$CALLS"\n')
-    stand_in.chmod(0o755)
-    (tmp_path / "out").mkdir()
-    calls = tmp_path / "calls.txt"
-
-    def queue(entries: str) -> subprocess.CompletedProcess:
-        env = {
-            "PATH": f"{bin_dir}:/usr/bin:/bin",
-            "QUEUE": entries,
-            "BUDGET_S": "300",
-            "OUT": str(tmp_path / "out"),
-            "MJXGP_WHEELS": "/tmp/site",
-            "CALLS": str(calls),
-        }
-        return subprocess.run(
-            ["bash", "experiments/device/train_exp.sh"],
-            cwd=tmp_path,
-            env=env,
-            capture_output=True,
-            text=True,
-        )
-
-    r = queue("listed")
+    settings from RUNS_FILE; one listed nowhere stops the queue (exit 2) before training."""
+    sandbox = queue_sandbox(tmp_path, "listed:exp=smoke,generations=2\nother:exp=flat\n")
+    calls = sandbox / "calls.txt"
+    r = run_queue(sandbox, "listed", BUDGET_S="300")
     assert r.returncode == 0, r.stdout + r.stderr
     assert calls.read_text().split()[:4] == ["-m", "mjxgp.train", "exp=smoke", "generations=2"]
     assert "out=runs/listed" in calls.read_text()
     calls.unlink()
-    r = queue("unlisted listed")
+    r = run_queue(sandbox, "unlisted listed", BUDGET_S="300")
     assert r.returncode == 2 and "=== unlisted: no runs/unlisted to resume" in r.stdout
     assert not calls.exists()  # nothing trained, and the queue stopped there
 

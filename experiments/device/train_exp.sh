@@ -10,7 +10,10 @@
 #   QUEUE="slope_up_issue11 slope_down_issue11 updown_issue11:exp=updown" bash .../train_exp.sh
 # Each entry is NAME or NAME:SETTINGS (joined by commas; used only to start a new run). They run
 # in order, each with what is left of BUDGET_S, the next only after one has finished, and none
-# with under MIN_S (default 60) seconds left. Every run that ran is packed. A finished run
+# with under MIN_S (default 60) seconds left, and none new (no run folder yet) with under
+# MIN_NEW_S (default 240): generation 0 holds the compile and the redraws and cannot stop
+# early (108 and 150 s for exp=flat and exp=updown on an H200, 2026-12-24), so a new run started
+# late overruns the call and returns nothing. Every run that ran is packed. A finished run
 # resumed only says so, so a queue may be called again as it is.
 # A NAME without settings whose folder is not there yet is started with the settings that
 # $RUNS_FILE (default experiments/device/runs.txt: one NAME:SETTINGS a line) gives it, so a
@@ -23,6 +26,7 @@ source experiments/device/setup.sh --require-wheels
 device_card
 BUDGET_S=${BUDGET_S:-480}
 MIN_S=${MIN_S:-60}
+MIN_NEW_S=${MIN_NEW_S:-240}
 if [ -z "${QUEUE:-}" ]; then
   : "${NAME:?set NAME to the run folder under runs/, or QUEUE to several}"
   QUEUE=$NAME
@@ -37,6 +41,10 @@ for entry in $QUEUE; do
   left=$((BUDGET_S - (SECONDS - T0)))
   if [ "$left" -lt "$MIN_S" ]; then echo "=== $name: not started (${left}s left)"; rc=75; break; fi
   run=runs/$name
+  if [ ! -f "$run/config.json" ] && [ "$left" -lt "$MIN_NEW_S" ]; then
+    echo "=== $name: not started (${left}s left; a new run needs MIN_NEW_S=${MIN_NEW_S}s)"
+    rc=75; break
+  fi
   echo "=== $name at $((SECONDS - T0))s, budget ${left}s"
   if [ -f "$run/config.json" ]; then
     python3 -m mjxgp.train resume=$run budget_s=$left jax_cache_dir=.jaxcache
